@@ -1,0 +1,5 @@
+"""Robot side of the compensator: the robot protocol, backends, retargeting and safety."""
+
+from robots.robot import JointState, Robot
+
+__all__ = ["JointState", "Robot"]

@@ -1,0 +1,1 @@
+"""One module per `teleop` subcommand: add_arguments(parser) and main(args)."""
