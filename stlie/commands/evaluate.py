@@ -1,0 +1,97 @@
+"""Evaluate predictors and write a Markdown table and JSON.
+
+Examples::
+
+    teleop eval --protocol h36m --checkpoint runs/h36m_paper/best.pt --out results/h36m
+    teleop eval --protocol h36m --metric paper-compat --checkpoint runs/h36m_paper/best.pt
+    teleop eval --protocol arm --checkpoint arm_sthrn --out results/arm
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--protocol", choices=["h36m", "arm"], default="arm",
+                   help="h36m: the standard S5 windows (angle error); arm: held-out arm sequences (mm)")
+    p.add_argument("--metric", choices=["euler", "paper-compat", "both"], default="euler",
+                   help="h36m only: euler = every frame in Euler angles (correct); paper-compat = the official code's metric")
+    p.add_argument("--checkpoint", help="ST-HRN checkpoint (file or bundled name); omit to evaluate baselines only")
+    p.add_argument("--methods", default="none,constant_velocity,damped_velocity,sthrn", help="comma-separated predictors")
+    p.add_argument("--data", help="recorded-motion folder (default: $STLIE_DATA or ../shared/data)")
+    p.add_argument("--config", default="configs/models/arm_sthrn.yaml", help="arm protocol: the training config whose validation split to use")
+    p.add_argument("--out", help="write <out>.md and <out>.json")
+
+
+def _methods(args, fmt: str):
+    from stlie.models.predictor import make_predictor
+
+    names = [m.strip() for m in args.methods.split(",") if m.strip()]
+    if "sthrn" in names and not args.checkpoint and fmt != "arm_lie":
+        names.remove("sthrn")
+    return [make_predictor(m, fmt, checkpoint=args.checkpoint if m == "sthrn" else None) for m in names]
+
+
+def _h36m(args, root) -> tuple[str, dict]:
+    from stlie.evaluation import h36m
+    from stlie.evaluation.report import markdown_table, paper_rows
+
+    metrics = ["euler", "paper-compat"] if args.metric == "both" else [args.metric]
+    paper = paper_rows()
+    md, js = [], {"protocol": "h36m S5 SRNN windows (8 per action, seed 1234567890)", "horizons_ms": list(h36m.HORIZONS_MS), "results": {}}
+    preds = _methods(args, "h36m_expmap")
+    for metric in metrics:
+        label = "Euler angle error (rad), every frame converted" if metric == "euler" else \
+            "PAPER-COMPAT metric (official code: only the last frame in Euler angles; not a true angle error)"
+        results = {p.name: h36m.evaluate(p, root, metric) for p in preds}
+        header = ["action", "method"] + [f"{h} ms" for h in h36m.HORIZONS_MS]
+        rows = []
+        actions = list(next(iter(results.values())).per_action)
+        for a in actions + ["average"]:
+            for name, r in results.items():
+                vals = r.average if a == "average" else r.per_action[a]
+                rows.append([a, name] + [float(v) for v in vals])
+            if a in paper:
+                for key, label_row in (("sthrn", "paper ST-HRN (paper-compat)"), ("zero_velocity", "paper zero-velocity")):
+                    if key in paper[a]:
+                        rows.append([a, label_row] + [float(paper[a][key].get(str(h), float("nan"))) for h in h36m.HORIZONS_MS])
+        md.append(f"### {label}\n\n" + markdown_table(header, rows))
+        js["results"][metric] = {n: {"per_action": r.per_action, "average": r.average, "missing_actions": r.missing} for n, r in results.items()}
+    return "\n\n".join(md), js
+
+
+def _arm(args, root) -> tuple[str, dict]:
+    from stlie.evaluation import arm
+    from stlie.evaluation.report import markdown_table
+    from stlie.training.config import load_train_config
+    from stlie.training.sequences import build
+
+    cfg = load_train_config(args.config)
+    motion = build(root, cfg.data, 51)
+    header = ["method"] + [f"{h} ms" for h in arm.HORIZONS_MS]
+    rows, js = [], {"protocol": "arm validation split (CMU held-out takes + assembly task %d), wrist position error (mm)" % cfg.data.assembly_val_task, "results": {}}
+    for p in _methods(args, "arm_lie"):
+        r = arm.evaluate(p, motion.val, cfg.data.rate_hz, observed=getattr(p, "min_window", 25) if p.name == "sthrn" else 25)
+        rows.append([p.name] + r.wrist_mm)
+        js["results"][p.name] = {"wrist_mm": r.wrist_mm, "elbow_mm": r.elbow_mm, "windows": r.windows}
+    return "### Wrist position error (mm) on the held-out arm sequences\n\n" + markdown_table(header, rows), js
+
+
+def main(args: argparse.Namespace) -> int:
+    from stlie.data.paths import find_data_root
+
+    root = find_data_root(args.data)
+    md, js = _h36m(args, root) if args.protocol == "h36m" else _arm(args, root)
+    print(md)
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.with_suffix(".md").write_text(md + "\n")
+        out.with_suffix(".json").write_text(json.dumps(js, indent=1, default=lambda o: float(o) if isinstance(o, np.floating) else str(o)))
+        print(f"wrote {out.with_suffix('.md')} and {out.with_suffix('.json')}")
+    return 0

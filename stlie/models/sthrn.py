@@ -1,0 +1,272 @@
+"""ST-HRN: the spatio-temporal hierarchical recurrent network (Hu, Fan, Liao, Liu, ECAI 2020).
+
+Encoder (section 4.1, eqs. 7-13). Every unit (frame t, bone j) holds a hidden and a cell
+state. At each recurrent step l it reads, from step l-1, its temporal neighbours
+(t-1, t, t+1), its spatial neighbour j-1, the global spatial state of frame t and the
+global temporal state of bone j, plus its input p_{t,j}; six forget gates (three temporal,
+one spatial, two global), an input gate and an output gate. h and c are carried from step
+to step (the official code restarts every step from the input embedding: not copied).
+The global temporal state (one per bone, over frames) and global spatial state (one per
+frame, over bones) are updated after each step from the units' new cells, with per-unit
+forget gates driven by the previous step's hidden states, as on the paper's project page.
+
+Decoder (section 4.2): a structured stack of LSTMs: a first layer reading the whole
+previous pose, a spine LSTM reading the first layer, and one LSTM per limb chain reading
+the spine's output (the official code wires the arms to the wrong layer: not copied).
+Each chain's head predicts a residual on the previous frame. Initial states: first layer
+from the mean encoder hidden/cell states, spine from the mean of the global temporal state
+and the encoder hidden states, limbs from zeros.
+
+Options (``STHRNConfig``): recurrent steps, hidden size per bone, "per-frame weights"
+(paper: a separate encoder weight set for every frame index, fixed window length) versus
+weights shared across frames (any window length, far fewer parameters), weight sharing
+between left/right limbs, dropout.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import torch
+from torch import nn
+
+from stlie.errors import PoseError
+
+_GATES = ("i", "lt", "ft", "rt", "s", "gt", "gs", "o", "c")  # 8 gates + candidate
+
+
+@dataclass
+class ChainLayout:
+    """Which input dimensions belong to which chain, and which chain is the spine."""
+
+    chains: dict[str, list[int]]  #: chain name -> indices into the D input dims
+    spine: str  #: the chain the spine LSTM predicts; all others are limbs read from it
+
+    def __post_init__(self) -> None:
+        if self.spine not in self.chains:
+            raise ValueError(f"spine chain '{self.spine}' is not one of {list(self.chains)}")
+
+
+@dataclass
+class STHRNConfig:
+    input_dim: int  #: D = 3 * bones
+    layout: ChainLayout
+    window: int = 49  #: encoder frames (the paper: 49 + 1 seed frame)
+    hidden_per_bone: int = 20  #: H (paper: 20 for Human3.6M)
+    recurrent_steps: int = 10  #: encoder steps (paper: 10)
+    per_frame_weights: bool = False  #: paper: True (weights per frame index, fixed window)
+    share_limb_weights: bool = True  #: left_X and right_X limb LSTMs share weights
+    dropout: float = 0.1  #: drop probability on encoder h and c during training (official: 0.6 by mistake)
+    #: Normalise each unit's six forget gates and input gate with a softmax (and the global
+    #: states' per-unit gates with their own forget gate), as in S-LSTM, which ST-HRN builds on.
+    #: With the literal sigmoid gates the seven cell contributions add up and the cell state
+    #: grows geometrically over the recurrent steps (measured: |c| ~ 1e13 after 10 steps at
+    #: initialisation). False gives the literal form.
+    normalise_gates: bool = True
+    decoder_hidden: int | None = None  #: defaults to bones * hidden_per_bone
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "STHRNConfig":
+        d = dict(d)
+        d["layout"] = ChainLayout(**d["layout"])
+        return cls(**d)
+
+    @property
+    def bones(self) -> int:
+        return self.input_dim // 3
+
+
+class _FrameLinear(nn.Module):
+    """x @ W + b where W is either shared or one matrix per frame index (x: [B, T, K, in])."""
+
+    def __init__(self, n_in: int, n_out: int, frames: int | None):
+        super().__init__()
+        shape = (frames, n_in, n_out) if frames else (n_in, n_out)
+        bound = 1.0 / math.sqrt(n_in)
+        self.weight = nn.Parameter(torch.empty(shape).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.zeros(shape[:-2] + (n_out,)))
+        self.frames = frames
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.frames:
+            return torch.addmm(self.bias, x.reshape(-1, x.shape[-1]), self.weight).view(*x.shape[:-1], -1)
+        B, T, K, n = x.shape
+        # One batched matmul over frames: [T, B*K, in] @ [T, in, out].
+        xt = x.permute(1, 0, 2, 3).reshape(T, B * K, n)
+        y = torch.baddbmm(self.bias[:, None, :], xt, self.weight)
+        return y.view(T, B, K, -1).permute(1, 0, 2, 3)
+
+
+class STHRNEncoder(nn.Module):
+    def __init__(self, cfg: STHRNConfig):
+        super().__init__()
+        self.cfg = cfg
+        J, H = cfg.bones, cfg.hidden_per_bone
+        frames = cfg.window if cfg.per_frame_weights else None
+        self.embed = nn.Linear(cfg.input_dim, J * H)
+        n = len(_GATES)
+        # U, W, V, Z, Y of eq. 7 fused into one projection of the concatenated sources
+        # [p_{t,j}; h_{t-1,j}; h_{t,j}; h_{t+1,j}; h_{t,j-1}; g_t[j]; g_s[t]] -> 9 gate pre-activations.
+        self.gates = _FrameLinear(3 + 6 * H, n * H, frames)
+        # Global state updates: per-unit forget gate from (h, g), and [forget; output] from (mean h, g).
+        self.gt_unit = nn.Linear(2 * H, H)
+        self.gt_glob = nn.Linear(2 * H, 2 * H)
+        self.gs_unit = nn.Linear(2 * H, H)
+        self.gs_glob = nn.Linear(2 * H, 2 * H)
+        self.drop = nn.Dropout(cfg.dropout)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """x: [B, T, D] -> (h [B, T, J, H], c [B, T, J, H], global temporal state [B, J, H])."""
+        B, T, D = x.shape
+        J, H = self.cfg.bones, self.cfg.hidden_per_bone
+        if self.cfg.per_frame_weights and T != self.cfg.window:
+            raise PoseError(f"this ST-HRN uses per-frame weights for exactly {self.cfg.window} frames, got {T}")
+        p = x.view(B, T, J, 3)
+        h = self.embed(x).view(B, T, J, H)
+        c = h.clone()
+        # Paper: g_t (per bone) averages over frames, g_s (per frame) over bones.
+        g_t, cg_t = h.mean(1), c.mean(1)  # [B, J, H]
+        g_s, cg_s = h.mean(2), c.mean(2)  # [B, T, H]
+        for _ in range(self.cfg.recurrent_steps):
+            h_prev = torch.nn.functional.pad(h, (0, 0, 0, 0, 1, 0))[:, :-1]  # h_{t-1}, zero at t = 0
+            h_next = torch.nn.functional.pad(h, (0, 0, 0, 0, 0, 1))[:, 1:]
+            h_up = torch.nn.functional.pad(h, (0, 0, 1, 0))[:, :, :-1]  # h_{t,j-1}, zero for j = 0
+            c_prev = torch.nn.functional.pad(c, (0, 0, 0, 0, 1, 0))[:, :-1]
+            c_next = torch.nn.functional.pad(c, (0, 0, 0, 0, 0, 1))[:, 1:]
+            c_up = torch.nn.functional.pad(c, (0, 0, 1, 0))[:, :, :-1]
+            gt_b = g_t[:, None].expand(B, T, J, H)
+            gs_b = g_s[:, :, None].expand(B, T, J, H)
+            a = self.gates(torch.cat([p, h_prev, h, h_next, h_up, gt_b, gs_b], -1))
+            a = a.view(B, T, J, len(_GATES), H)
+            if self.cfg.normalise_gates:
+                mix = torch.softmax(a[..., :7, :], dim=-2)
+                i, f_lt, f_ft, f_rt, f_s, f_gt, f_gs = mix.unbind(-2)
+            else:
+                i, f_lt, f_ft, f_rt, f_s, f_gt, f_gs = torch.sigmoid(a[..., :7, :]).unbind(-2)
+            o = torch.sigmoid(a[..., 7, :])
+            cand = torch.tanh(a[..., 8, :])
+            c_new = (
+                f_lt * c_prev + f_ft * c + f_rt * c_next + f_s * c_up
+                + f_gt * cg_t[:, None] + f_gs * cg_s[:, :, None] + i * cand
+            )  # fmt: skip
+            h_new = o * torch.tanh(c_new)
+            h_new, c_new = self.drop(h_new), self.drop(c_new)
+            # Global temporal state (per bone, over frames), driven by the previous step's h.
+            f_unit = self.gt_unit(torch.cat([h, gt_b], -1))  # [B, T, J, H], logits
+            f_g, o_g = self.gt_glob(torch.cat([h.mean(1), g_t], -1)).chunk(2, -1)
+            cg_t = self._aggregate(f_unit, c_new, f_g, cg_t, axis=1)
+            g_t_new = torch.sigmoid(o_g) * torch.tanh(cg_t)
+            # Global spatial state (per frame, over bones).
+            f_unit = self.gs_unit(torch.cat([h, gs_b], -1))
+            f_g, o_g = self.gs_glob(torch.cat([h.mean(2), g_s], -1)).chunk(2, -1)
+            cg_s = self._aggregate(f_unit, c_new, f_g, cg_s, axis=2)
+            g_s = torch.sigmoid(o_g) * torch.tanh(cg_s)
+            g_t = g_t_new
+            h, c = h_new, c_new
+        return h, c, g_t
+
+    def _aggregate(self, f_unit: torch.Tensor, c_units: torch.Tensor, f_g: torch.Tensor, c_g: torch.Tensor, axis: int) -> torch.Tensor:
+        """c_g' = sum_k f_k * c_k + f_g * c_g over the units k along ``axis`` (project page, formula 3)."""
+        if not self.cfg.normalise_gates:
+            return (torch.sigmoid(f_unit) * c_units).sum(axis) + torch.sigmoid(f_g) * c_g
+        logits = torch.cat([f_unit, f_g.unsqueeze(axis)], axis)
+        w = torch.softmax(logits, dim=axis)
+        cells = torch.cat([c_units, c_g.unsqueeze(axis)], axis)
+        return (w * cells).sum(axis)
+
+
+class StructuredDecoder(nn.Module):
+    """First layer -> spine LSTM -> one LSTM per limb chain (reading the spine), residual heads."""
+
+    def __init__(self, cfg: STHRNConfig):
+        super().__init__()
+        self.cfg = cfg
+        hd = cfg.decoder_hidden or cfg.bones * cfg.hidden_per_bone
+        self.hd = hd
+        self.enc_dim = cfg.bones * cfg.hidden_per_bone
+        self.bridge_h = nn.Linear(self.enc_dim, hd) if hd != self.enc_dim else nn.Identity()
+        self.bridge_c = nn.Linear(self.enc_dim, hd) if hd != self.enc_dim else nn.Identity()
+        self.first = nn.LSTMCell(cfg.input_dim, hd)
+        self.spine = nn.LSTMCell(hd, hd)
+        layout = cfg.layout
+        self.limb_names = [n for n in layout.chains if n != layout.spine]
+        self.limb_cell_of: dict[str, str] = {}
+        cells = {}
+        for name in self.limb_names:
+            key = name
+            if cfg.share_limb_weights and name.startswith(("left_", "right_")):
+                key = name.split("_", 1)[1]  # left_arm and right_arm share "arm"
+            self.limb_cell_of[name] = key
+            if key not in cells:
+                cells[key] = nn.LSTMCell(hd, hd)
+        self.limbs = nn.ModuleDict(cells)
+        self.heads = nn.ModuleDict({n: nn.Linear(hd, len(idx)) for n, idx in layout.chains.items()})
+        for head in self.heads.values():  # start as "hold the last pose"
+            nn.init.uniform_(head.weight, -0.01, 0.01)
+            nn.init.zeros_(head.bias)
+        # Heads are evaluated in this order and scattered back to input dims with one gather.
+        self.order = [layout.spine] + self.limb_names
+        flat = [d for n in self.order for d in layout.chains[n]]
+        if sorted(flat) != sorted(set(flat)):
+            raise ValueError("chains must not share input dimensions")
+        inv = torch.full((cfg.input_dim,), len(flat), dtype=torch.long)  # unpredicted dims read a zero
+        inv[torch.tensor(flat)] = torch.arange(len(flat))
+        self.register_buffer("gather_idx", inv, persistent=False)
+        # Limbs that share a cell run as one batched call.
+        self.groups: dict[str, list[str]] = {}
+        for n in self.limb_names:
+            self.groups.setdefault(self.limb_cell_of[n], []).append(n)
+
+    def forward(self, seed: torch.Tensor, h: torch.Tensor, c: torch.Tensor, g_t: torch.Tensor, horizon: int) -> torch.Tensor:
+        """seed: [B, D] last observed frame; encoder states -> predictions [B, horizon, D]."""
+        B = seed.shape[0]
+        hf, cf = h.flatten(2), c.flatten(2)  # [B, T, J*H]
+        h0 = self.bridge_h(hf.mean(1))
+        c0 = self.bridge_c(cf.mean(1))
+        hs = self.bridge_h(torch.cat([g_t.flatten(1)[:, None], hf], 1).mean(1))
+        state_first = (h0, c0)
+        state_spine = (hs, c0)
+        state_group = {k: (seed.new_zeros(B * len(v), self.hd),) * 2 for k, v in self.groups.items()}
+        zero = seed.new_zeros(B, 1)
+        x = seed
+        outs = []
+        for _ in range(horizon):
+            state_first = self.first(x, state_first)
+            state_spine = self.spine(state_first[0], state_spine)
+            s_out = state_spine[0]
+            pieces = {self.order[0]: self.heads[self.order[0]](s_out)}
+            for key, names in self.groups.items():
+                inp = s_out.repeat(len(names), 1)
+                state_group[key] = self.limbs[key](inp, state_group[key])
+                for k, n in enumerate(names):
+                    pieces[n] = self.heads[n](state_group[key][0][k * B : (k + 1) * B])
+            delta = torch.cat([pieces[n] for n in self.order] + [zero], 1)[:, self.gather_idx]
+            x = x + delta
+            outs.append(x)
+        return torch.stack(outs, 1)
+
+
+class STHRN(nn.Module):
+    """Observed window [B, T+1, D] (T encoder frames + the seed frame) -> future [B, horizon, D]."""
+
+    def __init__(self, cfg: STHRNConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = STHRNEncoder(cfg)
+        self.decoder = StructuredDecoder(cfg)
+
+    def forward(self, observed: torch.Tensor, horizon: int) -> torch.Tensor:
+        if observed.dim() != 3 or observed.shape[-1] != self.cfg.input_dim:
+            raise PoseError(f"ST-HRN expects [batch, frames, {self.cfg.input_dim}], got {tuple(observed.shape)}")
+        if observed.shape[1] < 3:
+            raise PoseError(f"ST-HRN needs at least 3 observed frames, got {observed.shape[1]}")
+        enc_in, seed = observed[:, :-1], observed[:, -1]
+        h, c, g_t = self.encoder(enc_in)
+        return self.decoder(seed, h, c, g_t, horizon)
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())

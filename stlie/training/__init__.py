@@ -1,0 +1,1 @@
+"""Training: YAML config, motion sequences for each format, the checkpointing/resuming trainer."""

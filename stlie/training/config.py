@@ -1,0 +1,70 @@
+"""Typed training configuration, loaded from ``configs/models/*.yaml``."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from stlie.config import load_dataclass
+from stlie.errors import ConfigError
+
+
+@dataclass
+class DataConfig:
+    kind: str = "arm"  #: "arm" (arm keypoints -> bone-to-bone so(3)) or "h36m" (expmap benchmark)
+    rate_hz: float = 25.0  #: model rate; every source is resampled to it
+    #: arm: CMU actions to use (takes whose arms do not move are skipped and reported)
+    cmu_actions: list[str] = field(default_factory=lambda: ["basketball", "basketball_signal", "directing_traffic", "soccer", "jumping", "running", "walking"])
+    assembly: bool = True  #: arm: also train on the assembly recordings (MIT licence)
+    assembly_rate_hz: float = 30.0  #: the assembly data's rate is not stated upstream (see stlie.data.assembly)
+    assembly_val_task: int = 4  #: hold this task out for validation
+    mirror: bool = True  #: arm: add left/right mirrored copies of every training sequence
+    h36m_train: list[str] = field(default_factory=lambda: ["S1", "S6", "S7", "S8", "S9"])
+    h36m_val: list[str] = field(default_factory=lambda: ["S11"])  #: never S5 (the test windows)
+
+
+@dataclass
+class ModelConfig:
+    hidden_per_bone: int = 16
+    recurrent_steps: int = 4
+    window: int = 24  #: encoder frames; the model sees window + 1 frames (last = decoder seed)
+    per_frame_weights: bool = False
+    share_limb_weights: bool = True
+    dropout: float = 0.1
+    normalise_gates: bool = True
+    decoder_hidden: int | None = None
+
+
+@dataclass
+class TrainConfig:
+    name: str
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    steps: int = 3000
+    batch_size: int = 32
+    lr: float = 1e-3
+    lr_decay: float = 0.1  #: final lr factor (cosine); 1.0 keeps it constant as the paper
+    horizon: int = 25  #: frames predicted in training (25 = 1 s at 25 Hz)
+    max_horizon: int = 100  #: longest rollout allowed at inference
+    loss: str = "bone_weighted"  #: or "l2"
+    grad_clip: float = 5.0
+    seed: int = 0
+    val_every: int = 250
+    checkpoint_every: int = 250
+    val_windows: int = 256
+    threads: int = 0  #: torch threads per process; 0 keeps torch's default
+    out_dir: str = "runs/default"
+
+    def __post_init__(self) -> None:
+        if self.data.kind not in ("arm", "h36m"):
+            raise ConfigError(f"data.kind must be 'arm' or 'h36m', not '{self.data.kind}'")
+        if self.steps < 1 or self.batch_size < 1 or self.horizon < 1:
+            raise ConfigError("steps, batch_size and horizon must be positive")
+        if self.loss not in ("bone_weighted", "l2"):
+            raise ConfigError(f"loss must be 'bone_weighted' or 'l2', not '{self.loss}'")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def load_train_config(path: str) -> TrainConfig:
+    return load_dataclass(TrainConfig, path)

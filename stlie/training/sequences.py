@@ -1,0 +1,158 @@
+"""Motion sequences for training and validation, per data kind, at the model rate.
+
+* ``arm``: CMU mocap (forward kinematics -> arm keypoints) and the assembly recordings
+  (cleaned keypoints), all converted to the ``arm_lie`` format. CMU validation takes are
+  the highest-numbered take of each action; assembly validation is one whole task.
+* ``h36m``: Human3.6M expmap at 25 fps; training subjects S1, S6, S7, S8, S9, validation
+  S11. S5 (the test windows) is never touched here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from stlie.data import assembly, cmu, h36m
+from stlie.data.normalization import NormStats, compute_stats
+from stlie.features import ARM_LIE, H36M_EXPMAP, MotionFormat, keypoints_to_arm_lie
+from stlie.models.loss import bone_weights, joint_weights
+from stlie.models.sthrn import ChainLayout
+from stlie.skeleton import CMU, arm_keypoints_from_body, forward_kinematics, to_z_up
+from stlie.training.config import DataConfig
+
+#: Arm takes whose bone vectors move less than this (rad, std over time) carry no arm motion.
+STATIC_ARM_STD = 0.02
+
+
+@dataclass
+class MotionSet:
+    format: MotionFormat
+    train: list[np.ndarray]  #: raw (N_i, D) frames
+    val: list[np.ndarray]
+    description: dict = field(default_factory=dict)  #: what went in, for the checkpoint and the logs
+
+
+def _resample_positions(kp: np.ndarray, src_hz: float, dst_hz: float) -> np.ndarray:
+    t_src = np.arange(len(kp)) / src_hz
+    t_dst = np.arange(0.0, t_src[-1] + 1e-9, 1.0 / dst_hz)
+    flat = kp.reshape(len(kp), -1)
+    out = np.stack([np.interp(t_dst, t_src, flat[:, k]) for k in range(flat.shape[1])], axis=1)
+    return out.reshape((len(t_dst),) + kp.shape[1:])
+
+
+def _finite_runs(kp: np.ndarray, min_len: int = 2) -> list[np.ndarray]:
+    ok = np.all(np.isfinite(kp.reshape(len(kp), -1)), axis=1)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(int), [0]])))
+    return [kp[a:b] for a, b in zip(edges[::2], edges[1::2]) if b - a >= min_len]
+
+
+def mirror_keypoints(kp: np.ndarray) -> np.ndarray:
+    """Left/right mirror image of z-up arm keypoints (..., 6, 3): reflect y and swap sides."""
+    m = kp[..., [3, 4, 5, 0, 1, 2], :].copy()
+    m[..., 1] *= -1
+    return m
+
+
+def _cmu_arm(root: Path, cfg: DataConfig) -> tuple[list, list, dict]:
+    train_keys, val_keys = cmu.train_val_split(root)
+    out: dict[str, list] = {"train": [], "val": []}
+    used, skipped = [], []
+    for split, keys in (("train", train_keys), ("val", val_keys)):
+        for key in keys:
+            action = key[0]
+            if action not in cfg.cmu_actions:
+                continue
+            seq = cmu.resample(cmu.load_sequence(root, *key), 120.0, cfg.rate_hz)
+            pos, _ = forward_kinematics(CMU, seq)
+            kp = arm_keypoints_from_body(CMU, pos)
+            feats, _, _ = keypoints_to_arm_lie(kp)
+            name = f"cmu/{action}_{key[1]}"
+            if feats[:, 6:].std(axis=0).max() < STATIC_ARM_STD:
+                skipped.append(name)
+                continue
+            out[split].append((name, kp))
+            used.append(f"{name} ({split}, {len(kp)} frames)")
+    return out["train"], out["val"], {"cmu_used": used, "cmu_skipped_static_arms": skipped}
+
+
+def _assembly_arm(root: Path, cfg: DataConfig) -> tuple[list, list, dict]:
+    train, val, notes = [], [], []
+    for task, human, trial in assembly.list_recordings(root):
+        segments, report = assembly.load_clean(root, task, human, trial)
+        notes.append(str(report).splitlines()[0])
+        for i, seg in enumerate(segments):
+            for k, run in enumerate(_finite_runs(seg.keypoints)):
+                kp = _resample_positions(to_z_up(run, assembly.UP_AXIS_CAMERA), cfg.assembly_rate_hz, cfg.rate_hz)
+                item = (f"assembly/T{task}H{human}t{trial}s{i}.{k}", kp)
+                (val if task == cfg.assembly_val_task else train).append(item)
+    return train, val, {"assembly": notes, "assembly_rate_hz": cfg.assembly_rate_hz}
+
+
+def build_arm(root: Path, cfg: DataConfig, min_frames: int) -> MotionSet:
+    train, val, desc = _cmu_arm(root, cfg)
+    if cfg.assembly:
+        a_train, a_val, a_desc = _assembly_arm(root, cfg)
+        train, val = train + a_train, val + a_val
+        desc.update(a_desc)
+    if cfg.mirror:
+        train = train + [(n + "/mirror", mirror_keypoints(kp)) for n, kp in train]
+    to_feats = lambda items: [keypoints_to_arm_lie(kp)[0] for _, kp in items if len(kp) >= min_frames]  # noqa: E731
+    desc.update({"kind": "arm", "rate_hz": cfg.rate_hz, "licences": "CMU mocap (free for research and products, not resold as data); assembly data MIT"})
+    return MotionSet(ARM_LIE, to_feats(train), to_feats(val), desc)
+
+
+def build_h36m(root: Path, cfg: DataConfig, min_frames: int) -> MotionSet:
+    if any(s.upper() == "S5" for s in cfg.h36m_train + cfg.h36m_val):
+        raise ValueError("S5 holds the Human3.6M test windows; it cannot be used for training or validation")
+    train = h36m.load_split(root, cfg.h36m_train)
+    val = h36m.load_split(root, cfg.h36m_val)
+    desc = {"kind": "h36m", "rate_hz": 25.0, "train": sorted(f"S{s}/{a}_{k}" for s, a, k in train), "val_subjects": cfg.h36m_val,
+            "licence": "Human3.6M: academic benchmarking only, never shipped"}
+    keep = lambda d: [v for v in d.values() if len(v) >= min_frames]  # noqa: E731
+    return MotionSet(H36M_EXPMAP, keep(train), keep(val), desc)
+
+
+def build(root: Path, cfg: DataConfig, min_frames: int) -> MotionSet:
+    return build_arm(root, cfg, min_frames) if cfg.kind == "arm" else build_h36m(root, cfg, min_frames)
+
+
+def model_norm(fmt: MotionFormat, train: list[np.ndarray]) -> tuple[NormStats, np.ndarray]:
+    """Normalisation for the model input and the loss mask over the model's dims.
+
+    Human3.6M keeps the paper's 54 moving dims. The arm format keeps every dim so each bone
+    stays a triplet for the encoder (a minimal rotation from x has no x component, so a
+    third of the dims are constant); those are masked out of the loss instead.
+    """
+    stats = compute_stats(train)
+    if fmt.name == "h36m_expmap":
+        return stats, np.ones(stats.dims_used.size)
+    mask = np.zeros(stats.dim)
+    mask[stats.dims_used] = 1.0
+    full = NormStats(stats.mean, stats.std, np.arange(stats.dim), np.array([], dtype=np.int64), stats.threshold)
+    return full, mask
+
+
+def layout_and_weights(fmt: MotionFormat, norm: NormStats) -> tuple[ChainLayout, np.ndarray]:
+    """Chains over the model's input dims, and per-dim bone-length weights (eqs. 14-15)."""
+    skel = fmt.skeleton
+    used = list(norm.dims_used)
+    if fmt.name == "arm_lie":
+        chains, start = {}, 0
+        for name, joints in skel.chains.items():
+            chains[name] = list(range(start, start + 3 * len(joints)))
+            start += 3 * len(joints)
+        return ChainLayout(chains, "torso"), np.repeat(bone_weights(skel), 3)
+    # Human3.6M: chains by joint over the kept dims; root position and rotation go with the spine.
+    jw = joint_weights(skel)
+    chain_of_joint = {j: n for n, js in skel.chains.items() for j in js}
+    # Coincident or always-zero joints in the paper's grouping: spine 11-15, arms from 16/24.
+    chain_of_joint.update({0: "spine", 11: "spine"})
+    chains: dict[str, list[int]] = {n: [] for n in skel.chains}
+    weights = []
+    for k, d in enumerate(used):
+        joint = -1 if d < 3 else (d - 3) // 3
+        chains["spine" if joint <= 0 else chain_of_joint[joint]].append(k)
+        weights.append(0.0 if joint < 0 else jw[joint])  # root translation: predicted, not supervised
+    return ChainLayout(chains, "spine"), np.array(weights)

@@ -1,0 +1,203 @@
+"""The trainer: seeded window sampling, validation, best-checkpoint selection, resume, DDP.
+
+Resume: ``<out_dir>/last.pt`` holds model, optimiser and step, written atomically every
+``checkpoint_every`` steps; starting the same config again continues from it. Batches are
+a pure function of (seed, step), so a resumed run sees the same batches it would have.
+
+Scale-out: under ``torchrun --nproc_per_node N`` every process draws the same global batch
+and trains on its 1/N share with DistributedDataParallel (gloo on CPU, nccl on GPU); the
+averaged gradient equals the single-process one on the whole batch.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from stlie.checkpoint import save_checkpoint
+from stlie.errors import ConfigError
+from stlie.models.loss import make_loss_weights, weighted_l2
+from stlie.models.sthrn import STHRN, STHRNConfig
+from stlie.training.config import TrainConfig
+from stlie.training.sequences import MotionSet, build, layout_and_weights, model_norm
+
+
+@dataclass
+class Dist:
+    rank: int = 0
+    world: int = 1
+    enabled: bool = False
+
+
+def init_distributed() -> Dist:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return Dist()
+    backend = "nccl" if torch.cuda.is_available() else "gloo"
+    torch.distributed.init_process_group(backend)
+    return Dist(torch.distributed.get_rank(), world, True)
+
+
+class WindowSampler:
+    """Random windows of ``length`` frames, sequences chosen in proportion to their length."""
+
+    def __init__(self, seqs: list[np.ndarray], length: int):
+        self.seqs = [s for s in seqs if len(s) >= length]
+        if not self.seqs:
+            raise ConfigError(f"no sequence is at least {length} frames long; shorten model.window or horizon")
+        self.length = length
+        room = np.array([len(s) - length + 1 for s in self.seqs], dtype=float)
+        self.p = room / room.sum()
+
+    def batch(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        which = rng.choice(len(self.seqs), size=n, p=self.p)
+        out = np.empty((n, self.length, self.seqs[0].shape[1]), dtype=np.float32)
+        for k, i in enumerate(which):
+            start = rng.integers(0, len(self.seqs[i]) - self.length + 1)
+            out[k] = self.seqs[i][start : start + self.length]
+        return out
+
+
+def build_model_config(cfg: TrainConfig, input_dim: int, layout) -> STHRNConfig:
+    m = cfg.model
+    return STHRNConfig(
+        input_dim=input_dim, layout=layout, window=m.window, hidden_per_bone=m.hidden_per_bone,
+        recurrent_steps=m.recurrent_steps, per_frame_weights=m.per_frame_weights,
+        share_limb_weights=m.share_limb_weights, dropout=m.dropout, normalise_gates=m.normalise_gates,
+        decoder_hidden=m.decoder_hidden,
+    )  # fmt: skip
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, data_root: Path, motion: MotionSet | None = None, progress: bool = True):
+        self.cfg = cfg
+        self.dist = init_distributed()
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        length = cfg.model.window + 1 + cfg.horizon
+        self.motion = motion or build(data_root, cfg.data, length)
+        self.norm, mask = model_norm(self.motion.format, self.motion.train)
+        layout, per_dim = layout_and_weights(self.motion.format, self.norm)
+        self.model_cfg = build_model_config(cfg, self.norm.dims_used.size, layout)
+        self.model = STHRN(self.model_cfg)
+        self.weights = make_loss_weights(cfg.loss, per_dim, mask)
+        norm_seqs = lambda seqs: [self.norm.normalize(s).astype(np.float32) for s in seqs]  # noqa: E731
+        self.train_sampler = WindowSampler(norm_seqs(self.motion.train), length)
+        self.val_sampler = WindowSampler(norm_seqs(self.motion.val), length) if self.motion.val else None
+        self.val_batch = self.val_sampler.batch(np.random.default_rng(cfg.seed + 10_000), cfg.val_windows) if self.val_sampler else None
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
+        self.step = 0
+        self.best_val = math.inf
+        self.history: list[dict] = []
+        self.out = Path(cfg.out_dir)
+        self.progress = progress and self.dist.rank == 0
+        self.ddp = torch.nn.parallel.DistributedDataParallel(self.model) if self.dist.enabled else self.model
+        self._resume()
+
+    # --- checkpoints -----------------------------------------------------------------
+    def _resume(self) -> None:
+        last = self.out / "last.pt"
+        if not last.is_file():
+            return
+        state = torch.load(last, map_location="cpu", weights_only=False)
+        if state.get("config") != self.cfg.to_dict():
+            raise ConfigError(f"{last} was written by a different config; use another out_dir or delete it to start over")
+        self.model.load_state_dict(state["model_state"])
+        self.opt.load_state_dict(state["optimizer"])
+        self.step, self.best_val, self.history = state["step"], state["best_val"], state["history"]
+        if self.progress:
+            print(f"resuming {self.cfg.name} from step {self.step} ({last})")
+
+    def model_payload(self) -> dict:
+        return {
+            "model_state": self.model.state_dict(),
+            "model_config": self.model_cfg.to_dict(),
+            "format": self.motion.format.describe(),
+            "norm": self.norm.to_dict(),
+            "rate_hz": self.cfg.data.rate_hz,
+            "horizon": self.cfg.horizon,
+            "max_horizon": self.cfg.max_horizon,
+            "data": self.motion.description,
+            "train_config": self.cfg.to_dict(),
+            "step": self.step,
+            "best_val": self.best_val,
+        }
+
+    def _save(self, best: bool) -> None:
+        if self.dist.rank != 0:
+            return
+        payload = self.model_payload()
+        if best:
+            save_checkpoint(self.out / "best.pt", payload)
+        save_checkpoint(self.out / "last.pt", {**payload, "optimizer": self.opt.state_dict(), "config": self.cfg.to_dict(), "history": self.history})
+
+    # --- loop ---------------------------------------------------------------------------
+    def _lr(self) -> float:
+        frac = self.step / max(1, self.cfg.steps)
+        return self.cfg.lr * (self.cfg.lr_decay + (1 - self.cfg.lr_decay) * 0.5 * (1 + math.cos(math.pi * frac)))
+
+    def _loss(self, batch: torch.Tensor, model) -> torch.Tensor:
+        obs = batch[:, : self.cfg.model.window + 1]
+        target = batch[:, self.cfg.model.window + 1 :]
+        pred = model(obs, self.cfg.horizon)
+        return weighted_l2(pred, target, self.weights)
+
+    def train_step(self) -> float:
+        rng = np.random.default_rng([self.cfg.seed, self.step])
+        full = self.train_sampler.batch(rng, self.cfg.batch_size)
+        mine = torch.from_numpy(full[self.dist.rank :: self.dist.world])
+        for g in self.opt.param_groups:
+            g["lr"] = self._lr()
+        self.model.train()
+        loss = self._loss(mine, self.ddp) * (len(mine) * self.dist.world / len(full))
+        self.opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.grad_clip)
+        self.opt.step()
+        self.step += 1
+        return float(loss.detach())
+
+    @torch.no_grad()
+    def validate(self) -> float:
+        if self.val_batch is None:
+            return math.nan
+        self.model.eval()
+        losses = [float(self._loss(torch.from_numpy(self.val_batch[i : i + 64]), self.model)) for i in range(0, len(self.val_batch), 64)]
+        return float(np.mean(losses))
+
+    def fit(self, max_steps: int | None = None) -> dict:
+        cfg = self.cfg
+        stop = min(cfg.steps, self.step + max_steps) if max_steps else cfg.steps
+        bar = tqdm(total=cfg.steps, initial=self.step, desc=cfg.name, disable=not self.progress, dynamic_ncols=True)
+        t0, n0 = time.perf_counter(), self.step
+        loss = math.nan
+        while self.step < stop:
+            loss = self.train_step()
+            rate = (self.step - n0) * cfg.batch_size / max(1e-9, time.perf_counter() - t0)
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss:.4f}", windows_per_s=f"{rate:.0f}", best_val=f"{self.best_val:.4f}")
+            end = self.step == stop
+            if self.step % cfg.val_every == 0 or end:
+                val = self.validate()
+                improved = val < self.best_val or (math.isnan(val) and end)
+                if improved and not math.isnan(val):
+                    self.best_val = val
+                self.history.append({"step": self.step, "train_loss": loss, "val_loss": val, "lr": self._lr()})
+                self._save(best=improved)
+                if not self.progress and self.dist.rank == 0:  # a log line instead of the bar
+                    print(f"step {self.step}/{cfg.steps} loss {loss:.4f} val {val:.4f} best {self.best_val:.4f} "
+                          f"{rate:.0f} windows/s", flush=True)
+            elif self.step % cfg.checkpoint_every == 0:
+                self._save(best=False)
+        bar.close()
+        elapsed = time.perf_counter() - t0
+        return {"steps": self.step, "train_loss": loss, "best_val": self.best_val, "seconds": elapsed,
+                "windows_per_s": (self.step - n0) * cfg.batch_size / max(elapsed, 1e-9)}
