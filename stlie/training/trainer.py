@@ -157,6 +157,7 @@ class Trainer:
         for g in self.opt.param_groups:
             g["lr"] = self._lr()
         self.model.train()
+        torch.manual_seed(self.cfg.seed * 1_000_003 + self.step)  # dropout masks are a function of the step too
         loss = self._loss(mine, self.ddp) * (len(mine) * self.dist.world / len(full))
         self.opt.zero_grad()
         loss.backward()

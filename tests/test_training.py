@@ -1,0 +1,116 @@
+"""Trainer: learning on real data in a small version, exact resume, DDP equals single process."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from stlie.training.config import DataConfig, ModelConfig, TrainConfig, load_train_config
+from stlie.training.sequences import MotionSet, mirror_keypoints
+from stlie.features import ARM_LIE, keypoints_to_arm_lie
+from stlie.training.trainer import Trainer
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _synthetic_motion(seed: int = 0) -> MotionSet:
+    """Smooth arm motion (sinusoids of the elbows and wrists) in the arm_lie format."""
+    from stlie.skeleton import ARM
+
+    rng = np.random.default_rng(seed)
+    seqs = []
+    for _ in range(6):
+        t = np.arange(200) / 25.0
+        rest = ARM.rest_positions()[1:]
+        kp = np.repeat(rest[None], len(t), 0)
+        for j, amp in ((1, 0.15), (2, 0.25), (4, 0.15), (5, 0.25)):
+            f, ph = rng.uniform(0.3, 1.0), rng.uniform(0, 6)
+            kp[:, j, 0] += amp * np.sin(2 * np.pi * f * t + ph)
+            kp[:, j, 1] += 0.5 * amp * np.cos(2 * np.pi * f * t + ph)
+        seqs.append(keypoints_to_arm_lie(kp)[0])
+    return MotionSet(ARM_LIE, seqs[:5], seqs[5:], {"kind": "synthetic"})
+
+
+def _tiny(out: Path, **kw) -> TrainConfig:
+    base = dict(name="tiny", data=DataConfig(kind="arm"), model=ModelConfig(hidden_per_bone=4, recurrent_steps=2, window=8, dropout=0.1),
+                steps=12, batch_size=8, horizon=4, val_every=6, checkpoint_every=3, val_windows=16, out_dir=str(out))
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_training_reduces_validation_loss(tmp_path):
+    cfg = _tiny(tmp_path, steps=80, val_every=40, lr=3e-3)
+    tr = Trainer(cfg, tmp_path, motion=_synthetic_motion(), progress=False)
+    before = tr.validate()
+    tr.fit()
+    assert tr.best_val < 0.8 * before
+    assert (tmp_path / "best.pt").is_file() and (tmp_path / "last.pt").is_file()
+
+
+def test_resume_continues_exactly(tmp_path):
+    motion = _synthetic_motion()
+    straight = Trainer(_tiny(tmp_path / "a"), tmp_path, motion=motion, progress=False)
+    straight.fit()
+    first = Trainer(_tiny(tmp_path / "b"), tmp_path, motion=motion, progress=False)
+    first.fit(max_steps=6)  # "killed" after 6 steps; last.pt written at step 6
+    resumed = Trainer(_tiny(tmp_path / "b"), tmp_path, motion=motion, progress=False)
+    assert resumed.step == 6
+    resumed.fit()
+    for (n, a), b in zip(straight.model.state_dict().items(), resumed.model.state_dict().values()):
+        assert torch.allclose(a, b, atol=1e-6), n
+
+
+def test_resume_refuses_a_different_config(tmp_path):
+    from stlie.errors import ConfigError
+
+    motion = _synthetic_motion()
+    Trainer(_tiny(tmp_path), tmp_path, motion=motion, progress=False).fit(max_steps=3)
+    with pytest.raises(ConfigError, match="different config"):
+        Trainer(_tiny(tmp_path, lr=0.5), tmp_path, motion=motion, progress=False)
+
+
+def test_mirror_swaps_sides_and_reflects():
+    from stlie.skeleton import ARM
+
+    kp = ARM.rest_positions()[1:] + 0.01
+    m = mirror_keypoints(kp)
+    assert np.allclose(m[0, 1], -kp[3, 1]) and np.allclose(mirror_keypoints(m), kp)
+
+
+def test_shipped_configs_load():
+    for path in sorted((ROOT / "configs/models").glob("*.yaml")):
+        load_train_config(str(path))
+
+
+@pytest.mark.data
+@pytest.mark.slow
+def test_ddp_two_processes_match_single_process(tmp_path, data_root):
+    cfg = _tiny(tmp_path, steps=3, val_every=3, checkpoint_every=3, batch_size=8,
+                model=ModelConfig(hidden_per_bone=4, recurrent_steps=2, window=8, dropout=0.0),
+                data=DataConfig(kind="arm", cmu_actions=["basketball_signal"], assembly=False, mirror=False))
+    path = tmp_path / "tiny.yaml"
+    d = cfg.to_dict()
+    path.write_text(yaml.safe_dump(d))
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "STLIE_DATA": str(data_root)}
+    single, ddp = tmp_path / "single", tmp_path / "ddp"
+    subprocess.run([sys.executable, "-m", "stlie.cli", "train", str(path), "--out-dir", str(single), "--no-progress"], check=True, env=env, timeout=240)
+    subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+                    "-m", "stlie.cli", "train", str(path), "--out-dir", str(ddp), "--no-progress"], check=True, env=env, timeout=240)
+    sa, sb = (torch.load(d / "last.pt", weights_only=False) for d in (single, ddp))
+    assert sa["step"] == sb["step"] == 3
+    a, b = sa["model_state"], sb["model_state"]
+    for n in a:
+        assert torch.allclose(a[n], b[n], atol=1e-5), n
+    # And training moved the weights (the comparison is not between two untouched inits).
+    torch.manual_seed(cfg.seed)
+    from stlie.models.sthrn import STHRN, STHRNConfig
+
+    init = STHRN(STHRNConfig.from_dict(sa["model_config"])).state_dict()
+    assert any(not torch.allclose(init[n], a[n]) for n in a)
