@@ -33,6 +33,9 @@ class RetargetConfig:
     workspace_max: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0])  #: m
     ee_site: str = "ee_site"  #: MuJoCo site that IK drives
     orientation: bool = False  #: also track hand orientation when the source gives it
+    #: m, wrist - shoulder in the operator's neutral pose (torso frame, right arm; y mirrored for the left);
+    #: IK maps it to workspace_center
+    neutral_offset: list[float] = field(default_factory=lambda: [0.25, 0.0, -0.3])
 
 
 @dataclass

@@ -1,0 +1,172 @@
+"""SimRobot: the Robot protocol on a MuJoCo arm (the default backend, used in CI).
+
+Real time: each ``read_state``/``command_positions`` first advances the physics to
+the wall-clock time since ``connect`` (``time.monotonic``), so a 200 Hz control
+loop drives the simulated arm in real time with no thread. ``realtime=False``
+instead advances exactly one control period per command: fast and deterministic.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable, Sequence
+
+import numpy as np
+
+from robots.config import RobotConfig
+from robots.robot import JointState
+from sim.mujoco_arm import MujocoArm
+from stlie.errors import ConfigError, RobotError, SafetyError
+
+#: Commands may exceed a limit by this much (rad) before they are refused: float round-off only.
+LIMIT_TOLERANCE = 1e-9
+
+
+class SimRobot:
+    """A simulated position-controlled arm built from a :class:`RobotConfig` (``type: sim``)."""
+
+    def __init__(
+        self,
+        config: RobotConfig,
+        *,
+        realtime: bool = True,
+        initial_pose: Sequence[float] | np.ndarray | None = None,
+        viewer: bool = False,
+        clock: Callable[[], float] = time.monotonic,
+        model: str | None = None,
+    ) -> None:
+        """
+        Args:
+            config: robot description; ``config.model`` names the MJCF in sim/assets.
+            realtime: advance physics to wall-clock time (True) or one control period per command.
+            initial_pose: pose set on connect instead of ``config.home`` (rad, config joint order).
+            viewer: open MuJoCo's passive viewer on connect (needs a display).
+            clock: monotonic time source in s (tests may pass a fake clock).
+            model: MJCF name overriding ``config.model``.
+        """
+        self.config = config
+        self.realtime = bool(realtime)
+        self._clock = clock
+        self._want_viewer = viewer
+        self.arm = MujocoArm(model or config.model, ee_site=config.retarget.ee_site)
+        model_joints = self.arm.joint_names
+        missing = [j for j in config.joint_names if j not in model_joints]
+        if missing:
+            raise ConfigError(
+                f"robot '{config.name}': joints {missing} are not in MuJoCo model '{self.arm.model_name}' "
+                f"(its joints: {model_joints})"
+            )
+        self._idx = np.array([model_joints.index(j) for j in config.joint_names], dtype=int)
+        self._lower = np.asarray(config.lower_limits, dtype=float)
+        self._upper = np.asarray(config.upper_limits, dtype=float)
+        mlo, mhi = self.arm.lower_limits[self._idx], self.arm.upper_limits[self._idx]
+        tol = 1e-5  # YAML rounding of pi and friends
+        bad = [j for j, lo, hi, a, b in zip(config.joint_names, self._lower, self._upper, mlo, mhi) if lo < a - tol or hi > b + tol]
+        if bad:
+            raise ConfigError(f"robot '{config.name}': limits of {bad} exceed the MuJoCo model's joint ranges; tighten them")
+        home = np.asarray(config.home if initial_pose is None else initial_pose, dtype=float)
+        if home.shape != (len(config.joint_names),) or not np.all(np.isfinite(home)):
+            raise ConfigError(f"robot '{config.name}': initial pose must be {len(config.joint_names)} finite angles, got {home}")
+        self._start = home
+        self._period = 1.0 / config.control_rate_hz
+        self._t0 = 0.0
+        self._connected = False
+
+    # ------------------------------------------------------------------ protocol
+    @property
+    def joint_names(self) -> list[str]:
+        return list(self.config.joint_names)
+
+    @property
+    def lower_limits(self) -> np.ndarray:
+        return self._lower.copy()
+
+    @property
+    def upper_limits(self) -> np.ndarray:
+        return self._upper.copy()
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    @property
+    def sim_time(self) -> float:
+        """Simulated seconds since connect."""
+        return self.arm.time
+
+    def connect(self) -> None:
+        """Place the arm at rest at the start pose; time starts now."""
+        full = self.arm.qpos
+        full[self._idx] = self._start
+        self.arm.reset(np.clip(full, self.arm.lower_limits, self.arm.upper_limits))
+        self._t0 = self._clock()
+        self._connected = True
+        if self._want_viewer:
+            self.arm.open_viewer()
+
+    def read_state(self) -> JointState:
+        self._require_connected()
+        self._advance()
+        return JointState(position=self.arm.qpos[self._idx], velocity=self.arm.qvel[self._idx], timestamp=self._stamp())
+
+    def command_positions(self, q: np.ndarray) -> np.ndarray:
+        """Set joint targets (rad). Refuses non-finite or out-of-limit targets with :class:`SafetyError`."""
+        self._require_connected()
+        q = self.check_command(q)
+        if self.realtime:
+            self._advance()  # the previous target acted until now
+            self._set(q)
+        else:
+            self._set(q)
+            self.arm.step_until(self.arm.time + self._period)
+        return q.copy()
+
+    def disconnect(self) -> None:
+        self.arm.close()
+        self._connected = False
+
+    def __enter__(self) -> "SimRobot":
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.disconnect()
+
+    # ------------------------------------------------------------------ helpers
+    def check_command(self, q: np.ndarray) -> np.ndarray:
+        """The second line of defence: the safety layer must already have clamped ``q``."""
+        q = np.asarray(q, dtype=float)
+        n = len(self.config.joint_names)
+        if q.shape != (n,):
+            raise SafetyError(f"robot '{self.config.name}': command must have shape ({n},), got {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise SafetyError(f"robot '{self.config.name}': refusing non-finite command {q}")
+        over = np.flatnonzero((q < self._lower - LIMIT_TOLERANCE) | (q > self._upper + LIMIT_TOLERANCE))
+        if over.size:
+            j = int(over[0])
+            raise SafetyError(
+                f"robot '{self.config.name}': command {q[j]:.6g} rad for joint '{self.config.joint_names[j]}' is outside "
+                f"[{self._lower[j]:.6g}, {self._upper[j]:.6g}]; the safety layer should have clamped it"
+            )
+        return q
+
+    def ee_position(self) -> np.ndarray:
+        """End-effector position now (m, base frame)."""
+        return self.arm.ee_position()
+
+    def _set(self, q: np.ndarray) -> None:
+        targets = self.arm.targets
+        targets[self._idx] = q
+        self.arm.set_targets(targets)
+
+    def _advance(self) -> None:
+        if self.realtime:
+            self.arm.step_until(self._clock() - self._t0)
+
+    def _stamp(self) -> float:
+        # Without real time the reading is stamped on the simulated clock, so stamps stay consistent with motion.
+        return self._clock() if self.realtime else self._t0 + self.arm.time
+
+    def _require_connected(self) -> None:
+        if not self._connected:
+            raise RobotError(f"robot '{self.config.name}' is not connected; call connect() or use it as a context manager")

@@ -1,0 +1,204 @@
+"""IK retargeting: the operator's wrist position drives the robot's end effector.
+
+The wrist relative to the shoulder, minus the configured neutral offset, is
+scaled (``workspace_scale``) about ``workspace_center`` in the robot base frame
+(assumed aligned with the operator torso frame: x forward, y left, z up),
+clamped to the workspace box, then solved by differential IK with mink on the
+robot's MuJoCo model: a FrameTask on ``ee_site``, a PostureTask toward the home
+pose for regularisation, and a ConfigurationLimit holding the joint limits (the
+model's ranges tightened to the config's). Each call warm-starts from the
+previous solution and runs a few QP iterations (daqp), so a 200 Hz stream
+converges over a few ticks and consecutive solutions stay close.
+
+With ``retarget.orientation`` and a hand keypoint, the hand frame's rotation
+away from the neutral hand frame (hand pointing forward, elbow plane vertical)
+is applied to the home end-effector orientation and tracked as well.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import mink
+import mujoco
+import numpy as np
+
+from robots.config import RobotConfig
+from robots.retarget_jointmap import elbow_axis, shoulder_frame, unit, validate_keypoints
+from sim.mujoco_arm import load_model
+from stlie.errors import ConfigError, PoseError
+
+_MIRROR = np.array([1.0, -1.0, 1.0])
+
+
+def hand_rotation(kp: Mapping[str, np.ndarray], fallback_axis: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Operator hand frame (3x3, torso frame) and the elbow axis used to build it.
+
+    x = wrist->hand, y = minus the elbow flexion axis made orthogonal to x; identity in the neutral pose.
+    """
+    u = unit(kp["elbow"] - kp["shoulder"], "upper arm (shoulder->elbow)")
+    f = unit(kp["wrist"] - kp["elbow"], "forearm (elbow->wrist)")
+    x = unit(kp["hand"] - kp["wrist"], "hand (wrist->hand)")
+    n = np.cross(u, f)
+    if np.linalg.norm(n) > np.sin(np.deg2rad(10.0)) or fallback_axis is None:
+        flex = float(np.arctan2(u[0], -u[2]))
+        abd = float(np.arctan2(-u[1], np.hypot(u[0], u[2])))
+        e = elbow_axis(u, f, shoulder_frame(flex, abd), 0.0)
+    else:
+        e = fallback_axis
+    y = -(e - (e @ x) * x)
+    y = unit(y, "hand frame (hand along the elbow axis)")
+    return np.column_stack([x, y, np.cross(x, y)]), e
+
+
+class IKRetargeter:
+    """Wrist position (and optionally hand orientation) -> joint targets by mink IK."""
+
+    def __init__(
+        self,
+        config: RobotConfig,
+        *,
+        iterations: int = 3,
+        cold_iterations: int = 60,
+        tolerance: float = 1e-4,
+        posture_cost: float = 1e-2,
+        orientation_cost: float = 0.5,
+        damping: float = 1e-5,
+        solver: str = "daqp",
+    ) -> None:
+        """
+        Args:
+            config: robot; uses ``model``, ``joint_names``, limits, ``home`` and ``retarget``.
+            iterations: QP iterations per call when warm (previous solution as the start).
+            cold_iterations: iterations for the first call after construction or reset.
+            tolerance: stop iterating once the position error is below this (m).
+            posture_cost: weight of the pull toward ``home`` (per rad, against 1 per m of position).
+            orientation_cost: weight of orientation error (per rad) when orientation is tracked.
+            damping: Levenberg-Marquardt damping of the QP.
+            solver: qpsolvers backend.
+        """
+        if not config.model:
+            raise ConfigError(f"robot '{config.name}': IK retargeting needs 'model:' (a MuJoCo model in sim/assets)")
+        r = config.retarget
+        for key in ("workspace_center", "workspace_min", "workspace_max", "neutral_offset"):
+            if len(getattr(r, key)) != 3:
+                raise ConfigError(f"robot '{config.name}': retarget.{key} needs 3 values (x, y, z in m)")
+        self.config = config
+        self.side = r.arm
+        self.center = np.asarray(r.workspace_center, dtype=float)
+        self.box_min = np.asarray(r.workspace_min, dtype=float)
+        self.box_max = np.asarray(r.workspace_max, dtype=float)
+        if np.any(self.box_min >= self.box_max):
+            raise ConfigError(f"robot '{config.name}': retarget.workspace_min must be below workspace_max on every axis")
+        self.neutral = np.asarray(r.neutral_offset, dtype=float)
+        self.scale = float(r.workspace_scale)
+        self.track_orientation = bool(r.orientation)
+        self.iterations, self.cold_iterations, self.tolerance = int(iterations), int(cold_iterations), float(tolerance)
+        self.solver, self.damping = solver, float(damping)
+        self._orientation_cost = float(orientation_cost)
+
+        model = load_model(config.model)
+        self._qadr = []
+        for name, lo, hi in zip(config.joint_names, config.lower_limits, config.upper_limits):
+            j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+            if j < 0:
+                raise ConfigError(f"robot '{config.name}': joint '{name}' is not in MuJoCo model '{config.model}'")
+            # The IK's ConfigurationLimit then also holds the (possibly tighter) config limits.
+            model.jnt_range[j] = (max(lo, model.jnt_range[j, 0]), min(hi, model.jnt_range[j, 1]))
+            self._qadr.append(int(model.jnt_qposadr[j]))
+        self._qadr = np.asarray(self._qadr, dtype=int)
+        self.model = model
+        self.lower = np.asarray(config.lower_limits, dtype=float)
+        self.upper = np.asarray(config.upper_limits, dtype=float)
+        self.home = np.asarray(config.home, dtype=float)
+        self._q_home = model.qpos0.copy()
+        self._q_home[self._qadr] = self.home
+        self.configuration = mink.Configuration(model, self._q_home)
+        self.frame_task = mink.FrameTask(r.ee_site, "site", position_cost=1.0, orientation_cost=0.0)
+        self.posture_task = mink.PostureTask(model, cost=posture_cost)
+        self.posture_task.set_target(self._q_home)
+        self.tasks = [self.frame_task, self.posture_task]
+        self._site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, r.ee_site)
+        if self._site < 0:
+            raise ConfigError(f"robot '{config.name}': MuJoCo model '{config.model}' has no site '{r.ee_site}'")
+        self.limits = [mink.ConfigurationLimit(model)]
+        self._fk_data = mujoco.MjData(model)
+        home_pose = self.configuration.get_transform_frame_to_world(r.ee_site, "site")
+        self.home_rotation = home_pose.rotation().as_matrix()
+        self.home_position = home_pose.translation().copy()
+        self.reset()
+
+    def reset(self, q: np.ndarray | None = None) -> None:
+        """Restart from ``q`` (default home); the next call runs ``cold_iterations``."""
+        q_full = self._q_home.copy()
+        if q is not None:
+            q_full[self._qadr] = np.clip(np.asarray(q, dtype=float), self.lower, self.upper)
+        self.configuration.update(q_full)
+        self._cold = True
+        self.failures = 0
+        self._axis: np.ndarray | None = None
+        self.last_target: np.ndarray | None = None
+        self.last_error = float("nan")
+        self.last_iterations = 0
+
+    # ------------------------------------------------------------------ mapping
+    def hand_target(self, keypoints: Mapping[str, object], side: str | None = None) -> np.ndarray:
+        """End-effector target position (m, robot base frame), clamped to the workspace box."""
+        side = side or self.side
+        kp = validate_keypoints(keypoints, side)
+        neutral = self.neutral * _MIRROR if side == "left" else self.neutral
+        offset = kp["wrist"] - kp["shoulder"] - neutral
+        return np.clip(self.center + self.scale * offset, self.box_min, self.box_max)
+
+    def hand_target_rotation(self, keypoints: Mapping[str, object], side: str | None = None) -> np.ndarray | None:
+        """End-effector target rotation (3x3), or None without a hand keypoint."""
+        kp = validate_keypoints(keypoints, side or self.side)
+        if "hand" not in kp:
+            return None
+        try:
+            R_hand, self._axis = hand_rotation(kp, self._axis)
+        except PoseError:
+            return None  # hand on the wrist or along the elbow axis: orientation undefined this frame
+        return R_hand @ self.home_rotation
+
+    # ------------------------------------------------------------------ solving
+    def solve(self, position: np.ndarray, rotation: np.ndarray | None = None) -> np.ndarray:
+        """Joint angles (config order) putting ee_site at ``position`` (and ``rotation`` if given)."""
+        position = np.asarray(position, dtype=float)
+        if position.shape != (3,) or not np.all(np.isfinite(position)):
+            raise PoseError(f"IK target position must be 3 finite numbers (m), got {position}")
+        R = self.home_rotation if rotation is None else np.asarray(rotation, dtype=float)
+        self.frame_task.set_orientation_cost(self._orientation_cost if rotation is not None else 0.0)
+        self.frame_task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(R), position))
+        iters = self.cold_iterations if self._cold else self.iterations
+        err = float("nan")
+        done = 0
+        for done in range(1, iters + 1):
+            # dt only scales the returned velocity: each iteration is one full Gauss-Newton step.
+            try:
+                vel = mink.solve_ik(self.configuration, self.tasks, 1.0, self.solver, damping=self.damping, limits=self.limits)
+            except mink.NoSolutionFound:
+                self.failures += 1  # keep the last solution rather than move on a failed QP
+                break
+            self.configuration.integrate_inplace(vel, 1.0)
+            err = float(np.linalg.norm(self.configuration.data.site_xpos[self._site] - position))
+            if err < self.tolerance and rotation is None:
+                break
+        self._cold = False
+        self.last_error, self.last_iterations = err, done
+        return np.clip(self.configuration.q[self._qadr], self.lower, self.upper)
+
+    def retarget(self, keypoints: Mapping[str, object], side: str | None = None) -> np.ndarray:
+        """Joint targets (rad, config joint order) for one arm's keypoints."""
+        target = self.hand_target(keypoints, side)
+        rotation = self.hand_target_rotation(keypoints, side) if self.track_orientation else None
+        self.last_target = target
+        return self.solve(target, rotation)
+
+    def ee_position(self, q: np.ndarray) -> np.ndarray:
+        """Forward kinematics of the IK model (m): q in config order, other joints at home."""
+        data = self._fk_data
+        data.qpos[:] = self._q_home
+        data.qpos[self._qadr] = q
+        mujoco.mj_kinematics(self.model, data)
+        return data.site_xpos[self._site].copy()

@@ -1,0 +1,228 @@
+"""A position-controlled arm in MuJoCo, headless by default.
+
+Loads ``sim/assets/<name>.xml`` (primitive-geom models shipped with the project,
+no downloads). The arm's joints are the hinge joints driven by the model's
+position actuators, in actuator order; joint names and limits are read from the
+model, so one class serves every shipped arm.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import mujoco
+import numpy as np
+
+from stlie.errors import ConfigError, RobotError
+
+#: Folder of the shipped MJCF models.
+ASSET_DIR = Path(__file__).resolve().parent / "assets"
+
+
+def available_models() -> list[str]:
+    """Names of the shipped models (``sim/assets/*.xml``)."""
+    return sorted(p.stem for p in ASSET_DIR.glob("*.xml"))
+
+
+def model_path(name: str) -> Path:
+    """Path of model ``name``; :class:`ConfigError` listing the known models if it is missing."""
+    path = ASSET_DIR / f"{name}.xml"
+    if not name or not path.is_file():
+        raise ConfigError(
+            f"unknown MuJoCo model '{name}'; shipped models: {', '.join(available_models()) or '(none)'} "
+            f"(set 'model:' in the robot config to one of them)"
+        )
+    return path
+
+
+def load_model(name: str) -> mujoco.MjModel:
+    """Compile model ``name`` from ``sim/assets``."""
+    path = model_path(name)
+    try:
+        return mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as exc:  # mujoco reports XML/compile errors as ValueError
+        raise ConfigError(f"MuJoCo could not compile {path}: {exc}") from exc
+
+
+def display_available() -> bool:
+    """True where a window can be opened (macOS, Windows, or an X11/Wayland display)."""
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+class MujocoArm:
+    """One simulated arm: joint targets in, physics stepped on demand, state out.
+
+    Joint order is actuator order (``joint_names``). All angles in rad, time in s.
+    """
+
+    def __init__(self, model_name: str, ee_site: str = "ee_site") -> None:
+        self.model_name = model_name
+        self.model = load_model(model_name)
+        self.data = mujoco.MjData(self.model)
+        self._fk_data = mujoco.MjData(self.model)  # scratch data: fk() never touches the simulation
+        m = self.model
+        names, qadr, dadr, lo, hi = [], [], [], [], []
+        for a in range(m.nu):
+            if m.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT:
+                raise ConfigError(f"{model_name}: actuator {a} does not drive a joint; MujocoArm needs joint actuators")
+            j = int(m.actuator_trnid[a, 0])
+            if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
+                raise ConfigError(f"{model_name}: joint {m.joint(j).name} is not a hinge")
+            names.append(m.joint(j).name)
+            qadr.append(int(m.jnt_qposadr[j]))
+            dadr.append(int(m.jnt_dofadr[j]))
+            limited = bool(m.jnt_limited[j])
+            lo.append(m.jnt_range[j, 0] if limited else -np.inf)
+            hi.append(m.jnt_range[j, 1] if limited else np.inf)
+        self._joint_names = names
+        self._qadr = np.array(qadr, dtype=int)
+        self._dadr = np.array(dadr, dtype=int)
+        self._lower = np.array(lo, dtype=float)
+        self._upper = np.array(hi, dtype=float)
+        self._site_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, ee_site)
+        if self._site_id < 0:
+            sites = [m.site(i).name for i in range(m.nsite)]
+            raise ConfigError(f"{model_name}: no site named '{ee_site}'; sites in the model: {sites}")
+        self._viewer: Any = None
+        self._last_sync = 0.0
+        self.reset(np.clip(np.zeros(self.n_joints), self._lower, self._upper))
+
+    # ----------------------------------------------------------------- description
+    @property
+    def joint_names(self) -> list[str]:
+        return list(self._joint_names)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self._joint_names)
+
+    @property
+    def lower_limits(self) -> np.ndarray:
+        return self._lower.copy()
+
+    @property
+    def upper_limits(self) -> np.ndarray:
+        return self._upper.copy()
+
+    @property
+    def timestep(self) -> float:
+        return float(self.model.opt.timestep)
+
+    @property
+    def time(self) -> float:
+        """Simulated time since the last reset, s."""
+        return float(self.data.time)
+
+    # ----------------------------------------------------------------- state
+    def _vector(self, q: Sequence[float] | np.ndarray, what: str) -> np.ndarray:
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.n_joints,):
+            raise RobotError(f"{what} must have shape ({self.n_joints},) for joints {self._joint_names}, got {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise RobotError(f"{what} contains NaN or inf: {q}")
+        return q
+
+    def reset(self, q: Sequence[float] | np.ndarray) -> None:
+        """Place the arm at rest at ``q`` (targets = ``q``) and set simulated time to 0."""
+        q = self._vector(q, "reset pose")
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self._qadr] = q
+        self.data.ctrl[:] = q
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_targets(self, q: Sequence[float] | np.ndarray) -> None:
+        """Set the position actuators' targets (rad); MuJoCo clamps them to ctrlrange."""
+        self.data.ctrl[:] = self._vector(q, "joint targets")
+
+    @property
+    def targets(self) -> np.ndarray:
+        return self.data.ctrl.copy()
+
+    @property
+    def qpos(self) -> np.ndarray:
+        """Arm joint positions, rad."""
+        return self.data.qpos[self._qadr].copy()
+
+    @property
+    def qvel(self) -> np.ndarray:
+        """Arm joint velocities, rad/s."""
+        return self.data.qvel[self._dadr].copy()
+
+    # ----------------------------------------------------------------- stepping
+    def step(self, n: int = 1) -> None:
+        """Advance the physics by ``n`` timesteps."""
+        for _ in range(int(n)):
+            mujoco.mj_step(self.model, self.data)
+        if not np.all(np.isfinite(self.data.qpos)):
+            raise RobotError(f"{self.model_name}: simulation diverged (non-finite joint positions)")
+        self._sync_viewer()
+
+    def step_until(self, t_sim: float) -> int:
+        """Step until simulated time reaches ``t_sim`` (to the nearest timestep); returns steps taken."""
+        dt = self.timestep
+        n = int(np.floor((t_sim - self.data.time) / dt + 0.5))
+        if n > 0:
+            self.step(n)
+        return max(n, 0)
+
+    # ----------------------------------------------------------------- kinematics
+    def ee_position(self) -> np.ndarray:
+        """End-effector site position in the world (= robot base) frame, m."""
+        return self.data.site_xpos[self._site_id].copy()
+
+    def ee_pose(self) -> np.ndarray:
+        """End-effector pose as a 4x4 homogeneous transform, world <- ee_site."""
+        return self._pose(self.data)
+
+    def _pose(self, data: mujoco.MjData) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = data.site_xmat[self._site_id].reshape(3, 3)
+        T[:3, 3] = data.site_xpos[self._site_id]
+        return T
+
+    def fk_pose(self, q: Sequence[float] | np.ndarray) -> np.ndarray:
+        """End-effector pose (4x4) at joint angles ``q``, computed on scratch data."""
+        q = self._vector(q, "fk joint angles")
+        self._fk_data.qpos[:] = self.data.qpos  # other joints (if any) as in the simulation
+        self._fk_data.qpos[self._qadr] = q
+        mujoco.mj_kinematics(self.model, self._fk_data)
+        return self._pose(self._fk_data)
+
+    def fk(self, q: Sequence[float] | np.ndarray) -> np.ndarray:
+        """End-effector position (3,) at joint angles ``q``; the simulation is not disturbed."""
+        return self.fk_pose(q)[:3, 3].copy()
+
+    # ----------------------------------------------------------------- viewer
+    def open_viewer(self) -> Any:
+        """Open MuJoCo's passive viewer on this simulation (needs a display)."""
+        if not display_available():
+            raise RobotError(
+                "cannot open the MuJoCo viewer: no display (DISPLAY/WAYLAND_DISPLAY unset); "
+                "run headless (the default) or from a desktop session"
+            )
+        import mujoco.viewer  # imported here: pulls in GLFW, which headless runs never need
+
+        if self._viewer is None:
+            self._viewer = mujoco.viewer.launch_passive(self.model, self.data)
+        return self._viewer
+
+    def _sync_viewer(self) -> None:
+        if self._viewer is None:
+            return
+        now = time.monotonic()
+        if now - self._last_sync >= 1.0 / 60.0:  # redraw at screen rate, not physics rate
+            if self._viewer.is_running():
+                self._viewer.sync()
+            self._last_sync = now
+
+    def close(self) -> None:
+        """Close the viewer if one is open."""
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
