@@ -1,0 +1,174 @@
+"""OperatorLink <-> RobotLink over real UDP sockets on loopback."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stlie.config import from_dict
+from stlie.errors import ConfigError, PacketError
+from stlie.link import LinkConfig, OperatorLink, PayloadKind, RobotLink, encode_frame
+
+REPO = Path(__file__).resolve().parents[1]
+KEY = "udp-test-key-0123456789"
+
+
+def wait_for(pred, timeout: float = 2.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.005)
+    return pred()
+
+
+def drain(robot: RobotLink, n: int, timeout: float = 2.0) -> list:
+    out = []
+    end = time.monotonic() + timeout
+    while len(out) < n and time.monotonic() < end:
+        ev = robot.get(timeout=0.05)
+        if ev is not None:
+            out.append(ev)
+    return out
+
+
+def test_round_trip_frames_and_clock_sync():
+    rng = np.random.default_rng(0)
+    with RobotLink(key=KEY, ping_interval_s=0.02) as robot, \
+            OperatorLink(robot.address, key=KEY, skeleton="h36m", clock=lambda: time.monotonic() + 1234.5) as op:
+        sent = [rng.normal(size=(17, 3)).astype(np.float32) for _ in range(20)]
+        seqs = []
+        for i, pose in enumerate(sent):
+            kind = "rotations" if i % 2 else "keypoints"
+            seqs.append(op.send_frame(pose, kind=kind))
+            time.sleep(0.01)
+        events = drain(robot, 20)
+        assert [e.seq for e in events] == seqs == list(range(20))
+        for i, (ev, pose) in enumerate(zip(events, sent)):
+            np.testing.assert_array_equal(ev.data, pose)
+            assert ev.skeleton == "h36m" and ev.kind == (PayloadKind.ROTATIONS if i % 2 else PayloadKind.KEYPOINTS)
+        assert robot.peer == op.address
+        assert wait_for(lambda: robot.synced)
+        # injected operator clock: the offset is found to well under a millisecond on loopback
+        assert robot.offset() == pytest.approx(1234.5, abs=1e-3)
+        late = events[-1]
+        assert late.synced and 0 <= late.latency < 0.01 and late.t_arrival >= late.t_capture - 1e-3
+        assert 0 <= robot.latency() < 0.01
+        assert robot.latest() is events[-1]
+        assert op.stats()["pongs_sent"] >= 1 and robot.stats()["pongs"] >= 1
+
+
+def test_bad_packets_are_dropped_counted_and_the_link_keeps_working():
+    with RobotLink(key=KEY) as robot, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+        def frame(seq, t, key=KEY.encode(), session=5, rows=4):
+            return encode_frame(seq, t, "h36m", "keypoints", np.ones((rows, 3)), key=key, session=session)
+
+        good = frame(10, 100.0)
+        attacks = [
+            b"hello robot, this is not a packet",        # malformed
+            good[: len(good) // 2],                      # truncated
+            b"SL" + b"\0" * 1500,                        # oversize
+            frame(11, 100.1, key=b"wrong-key-0123456789"),  # wrong key
+            frame(12, 100.2, key=None),                  # unauthenticated
+        ]
+        for p in [good] + attacks + [good, frame(9, 99.9), frame(13, 100.3)]:  # replay, out of order, fresh
+            raw.sendto(p, robot.address)
+        events = drain(robot, 2)
+        assert [e.seq for e in events] == [10, 13]
+        assert wait_for(lambda: robot.stats()["received"] == 9)
+        st = robot.stats()
+        drops = {k[5:]: v for k, v in st.items() if k.startswith("drop_") and v}
+        assert drops == {"bad_magic": 1, "bad_length": 1, "too_long": 1, "bad_tag": 1, "unauthenticated": 1,
+                         "duplicate": 1, "out_of_order": 1}
+        assert st["dropped"] == 7 and st["accepted"] == 2
+
+
+def test_insecure_mode_needs_the_flag_on_both_ends(monkeypatch):
+    monkeypatch.delenv("STLIE_LINK_KEY", raising=False)
+    with pytest.raises(ConfigError, match="insecure"):
+        RobotLink()
+    pose = np.zeros((3, 3))
+    with RobotLink(insecure=True) as robot:
+        with OperatorLink(robot.address, insecure=True) as op:
+            op.send_frame(pose)
+            assert len(drain(robot, 1)) == 1
+        with OperatorLink(robot.address, key=KEY) as op:
+            op.send_frame(pose)
+            assert wait_for(lambda: robot.stats()["drop_unexpected_tag"] == 1)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:  # insecure still checks lengths
+            p = bytearray(encode_frame(5, 1.0, 0, "keypoints", pose, key=None, session=1))
+            raw.sendto(bytes(p[:-4]), robot.address)  # truncated
+            p[16 + 18:16 + 20] = (5).to_bytes(2, "big")  # declares 5 rows, carries 3
+            raw.sendto(bytes(p), robot.address)
+            assert wait_for(lambda: robot.stats()["drop_bad_shape"] == 1 and robot.stats()["drop_bad_length"] == 1)
+    with RobotLink(key=KEY) as robot, OperatorLink(robot.address, insecure=True) as op:
+        op.send_frame(pose)
+        assert wait_for(lambda: robot.stats()["drop_unauthenticated"] == 1)
+        assert robot.get(timeout=0.05) is None
+
+
+def test_two_processes():
+    with RobotLink(key=KEY, ping_interval_s=0.02) as robot:
+        script = textwrap.dedent(f"""
+            import time, numpy as np
+            from stlie.link import OperatorLink
+            with OperatorLink(("127.0.0.1", {robot.address[1]}), clock=lambda: time.time()) as op:
+                for i in range(30):
+                    op.send_frame(np.full((5, 3), i, dtype=np.float32))
+                    time.sleep(0.01)
+                print(op.stats()["pongs_sent"])
+        """)
+        env = dict(os.environ, STLIE_LINK_KEY=KEY, PYTHONPATH=str(REPO))
+        out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=20)
+        assert out.returncode == 0, out.stderr
+        events = drain(robot, 30)
+        assert [int(e.data[0, 0]) for e in events] == list(range(30))
+        assert int(out.stdout.strip()) >= 1 and robot.synced
+        assert robot.offset() == pytest.approx(time.time() - time.monotonic(), abs=0.005)
+
+
+def test_close_is_prompt_idempotent_and_final():
+    robot = RobotLink(key=KEY)
+    op = OperatorLink(robot.address, key=KEY)
+    t0 = time.monotonic()
+    op.close()
+    robot.close()
+    assert time.monotonic() - t0 < 0.5
+    op.close()
+    robot.close()
+    with pytest.raises(PacketError, match="closed"):
+        op.send_frame(np.zeros((1, 3)))
+
+
+def test_queue_overflow_keeps_the_newest():
+    with RobotLink(key=KEY, queue_size=4) as robot, OperatorLink(robot.address, key=KEY) as op:
+        for _ in range(10):
+            op.send_frame(np.zeros((1, 3)))
+        assert wait_for(lambda: robot.stats()["accepted"] == 10)
+        assert [robot.get(0).seq for _ in range(4)] == [6, 7, 8, 9]
+        assert robot.stats()["queue_overflow"] == 6 and robot.get(timeout=0) is None
+
+
+def test_link_config():
+    cfg = from_dict(LinkConfig, {"port": 9100, "insecure": True, "kind": "rotations", "fallback_latency_s": 0.3})
+    assert cfg.port == 9100 and cfg.kind == "rotations"
+    with pytest.raises(ConfigError, match="ping_interval_s"):
+        from_dict(LinkConfig, {"ping_interval_s": 0})
+    with pytest.raises(ConfigError, match="kind"):
+        from_dict(LinkConfig, {"kind": "quaternions"})
+    with pytest.raises(ConfigError, match="unknown key"):
+        from_dict(LinkConfig, {"latency": 0.1})
+    with RobotLink.from_config(LinkConfig(port=0, insecure=True, fixed_latency=True, fallback_latency_s=0.3)) as robot:
+        assert robot.latency() == 0.3
+        with OperatorLink.from_config(LinkConfig(port=robot.address[1], insecure=True, skeleton="cmu")) as op:
+            op.send_frame(np.zeros((2, 3)))
+            ev = drain(robot, 1)[0]
+            assert ev.skeleton == "cmu"
