@@ -1,7 +1,8 @@
 # The shipped teleoperation model: an arm-centred ST-HRN (torso + both arms) on the
 # bone-to-bone so(3) representation of 3D arm keypoints, 25 Hz.
-# Data: the CMU training split (arm keypoints from forward kinematics) and the assembly
-# recordings (MIT), both licensed for shipping. Human3.6M is never used here.
+# Data: the CMU training split (arm keypoints from forward kinematics), the assembly
+# recordings (MIT) and motion the project generates, all licensed for shipping.
+# Human3.6M is never used here.
 # Train from scratch (2 CPU cores, < 60 min):  teleop train configs/models/arm_sthrn.yaml --export stlie/checkpoints/arm_sthrn.pt
 name: arm_sthrn
 data:
@@ -11,12 +12,13 @@ data:
   assembly_rate_hz: 30.0
   assembly_val_task: 4
   mirror: true
+  generated_minutes: 10   # project-generated tabletop motion (seeds 1-10; the demo is seed 0)
 model:
   hidden_per_bone: 16
   recurrent_steps: 4
   window: 24           # ~1 s of history (+1 seed frame)
   per_frame_weights: false
-  dropout: 0.1
+  dropout: 0.2
 steps: 4000
 batch_size: 32
 lr: 0.002
@@ -24,6 +26,8 @@ lr_decay: 0.05
 horizon: 26           # 1.04 s: covers 1000 ms latency plus the actuation lead
 max_horizon: 50
 loss: bone_weighted
+input_noise: 0.05       # tracker-like noise on the observed frames (normalised units)
+weight_decay: 0.0001
 val_every: 250
 checkpoint_every: 250
 val_windows: 256

@@ -18,6 +18,9 @@ class DataConfig:
     assembly_rate_hz: float = 30.0  #: the assembly data's rate is not stated upstream (see stlie.data.assembly)
     assembly_val_task: int = 4  #: hold this task out for validation
     mirror: bool = True  #: arm: add left/right mirrored copies of every training sequence
+    #: arm: minutes of project-generated operator motion (sim.operator_motion, seeds 1..n; the
+    #: bundled demo is seed 0 and never trained on); one extra minute (seed 1000) for validation
+    generated_minutes: float = 0.0
     h36m_train: list[str] = field(default_factory=lambda: ["S1", "S6", "S7", "S8", "S9"])
     h36m_val: list[str] = field(default_factory=lambda: ["S11"])  #: never S5 (the test windows)
 
@@ -47,6 +50,8 @@ class TrainConfig:
     max_horizon: int = 100  #: longest rollout allowed at inference
     loss: str = "bone_weighted"  #: or "l2"
     grad_clip: float = 5.0
+    input_noise: float = 0.0  #: std (normalised units) of noise added to observed frames in training
+    weight_decay: float = 0.0
     seed: int = 0
     val_every: int = 250
     checkpoint_every: int = 250

@@ -90,12 +90,28 @@ def _assembly_arm(root: Path, cfg: DataConfig) -> tuple[list, list, dict]:
     return train, val, {"assembly": notes, "assembly_rate_hz": cfg.assembly_rate_hz}
 
 
+def _generated_arm(cfg: DataConfig) -> tuple[list, list]:
+    from sim.operator_motion import generate
+
+    def take(seed: int, minutes: float):
+        m = generate(60.0 * minutes, rate_hz=50.0, seed=seed)
+        return (f"generated/seed{seed}", _resample_positions(m.keypoints[:, :6], 50.0, cfg.rate_hz))
+
+    n = max(1, int(np.ceil(cfg.generated_minutes)))
+    train = [take(seed, cfg.generated_minutes / n) for seed in range(1, n + 1)]
+    return train, [take(1000, 1.0)]
+
+
 def build_arm(root: Path, cfg: DataConfig, min_frames: int) -> MotionSet:
     train, val, desc = _cmu_arm(root, cfg)
     if cfg.assembly:
         a_train, a_val, a_desc = _assembly_arm(root, cfg)
         train, val = train + a_train, val + a_val
         desc.update(a_desc)
+    if cfg.generated_minutes > 0:
+        g_train, g_val = _generated_arm(cfg)
+        train, val = train + g_train, val + g_val
+        desc["generated"] = f"{cfg.generated_minutes:g} min of sim.operator_motion (seeds 1..), 1 min validation (seed 1000)"
     if cfg.mirror:
         train = train + [(n + "/mirror", mirror_keypoints(kp)) for n, kp in train]
     to_feats = lambda items: [keypoints_to_arm_lie(kp)[0] for _, kp in items if len(kp) >= min_frames]  # noqa: E731
@@ -134,14 +150,20 @@ def model_norm(fmt: MotionFormat, train: list[np.ndarray]) -> tuple[NormStats, n
     return full, mask
 
 
-def layout_and_weights(fmt: MotionFormat, norm: NormStats) -> tuple[ChainLayout, np.ndarray]:
-    """Chains over the model's input dims, and per-dim bone-length weights (eqs. 14-15)."""
+def layout_and_weights(fmt: MotionFormat, norm: NormStats, mask: np.ndarray | None = None) -> tuple[ChainLayout, np.ndarray]:
+    """Chains over the model's input dims, and per-dim bone-length weights (eqs. 14-15).
+
+    Dims with ``mask == 0`` (constant in training) belong to no chain, so the decoder never
+    moves them: unsupervised outputs must not drift (a non-zero x component of a minimal
+    rotation would twist the bone frame and move everything below it).
+    """
     skel = fmt.skeleton
     used = list(norm.dims_used)
     if fmt.name == "arm_lie":
         chains, start = {}, 0
         for name, joints in skel.chains.items():
-            chains[name] = list(range(start, start + 3 * len(joints)))
+            dims = range(start, start + 3 * len(joints))
+            chains[name] = [d for d in dims if mask is None or mask[d] > 0]
             start += 3 * len(joints)
         return ChainLayout(chains, "torso"), np.repeat(bone_weights(skel), 3)
     # Human3.6M: chains by joint over the kept dims; root position and rotation go with the spine.

@@ -85,7 +85,7 @@ class Trainer:
         length = cfg.model.window + 1 + cfg.horizon
         self.motion = motion or build(data_root, cfg.data, length)
         self.norm, mask = model_norm(self.motion.format, self.motion.train)
-        layout, per_dim = layout_and_weights(self.motion.format, self.norm)
+        layout, per_dim = layout_and_weights(self.motion.format, self.norm, mask)
         self.model_cfg = build_model_config(cfg, self.norm.dims_used.size, layout)
         self.model = STHRN(self.model_cfg)
         self.weights = make_loss_weights(cfg.loss, per_dim, mask)
@@ -93,7 +93,7 @@ class Trainer:
         self.train_sampler = WindowSampler(norm_seqs(self.motion.train), length)
         self.val_sampler = WindowSampler(norm_seqs(self.motion.val), length) if self.motion.val else None
         self.val_batch = self.val_sampler.batch(np.random.default_rng(cfg.seed + 10_000), cfg.val_windows) if self.val_sampler else None
-        self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.step = 0
         self.best_val = math.inf
         self.history: list[dict] = []
@@ -144,8 +144,10 @@ class Trainer:
         frac = self.step / max(1, self.cfg.steps)
         return self.cfg.lr * (self.cfg.lr_decay + (1 - self.cfg.lr_decay) * 0.5 * (1 + math.cos(math.pi * frac)))
 
-    def _loss(self, batch: torch.Tensor, model) -> torch.Tensor:
+    def _loss(self, batch: torch.Tensor, model, noise: float = 0.0) -> torch.Tensor:
         obs = batch[:, : self.cfg.model.window + 1]
+        if noise > 0:  # tracker-like jitter on what the model sees, never on the targets
+            obs = obs + noise * torch.randn_like(obs) * (self.weights > 0)
         target = batch[:, self.cfg.model.window + 1 :]
         pred = model(obs, self.cfg.horizon)
         return weighted_l2(pred, target, self.weights)
@@ -158,7 +160,7 @@ class Trainer:
             g["lr"] = self._lr()
         self.model.train()
         torch.manual_seed(self.cfg.seed * 1_000_003 + self.step)  # dropout masks are a function of the step too
-        loss = self._loss(mine, self.ddp) * (len(mine) * self.dist.world / len(full))
+        loss = self._loss(mine, self.ddp, self.cfg.input_noise) * (len(mine) * self.dist.world / len(full))
         self.opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.grad_clip)

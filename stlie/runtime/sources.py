@@ -1,0 +1,91 @@
+"""Operator sources: the bundled generated motion, or a recording from a file.
+
+Every source becomes a ``Recording``: times (s) and arm keypoints (N, 6, 3) in
+ARM_KEYPOINTS order, metres, in a world frame with z up. Supported files:
+
+* ``.npz`` in the format of ``sim.operator_motion.save_npz``;
+* an assembly-data recording (18 whitespace-separated columns, camera frame, y down),
+  cleaned as ``stlie.data.assembly`` does, longest clean segment, at ``--source-rate``
+  (default 30 Hz, an assumption: the rate is not stated upstream);
+* a CMU expmap file (117 comma-separated columns, 120 Hz): arm keypoints by forward kinematics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from stlie.errors import DataError
+
+
+@dataclass(frozen=True)
+class Recording:
+    name: str
+    times: np.ndarray  #: (N,) seconds from 0
+    keypoints: np.ndarray  #: (N, 6, 3) z-up world, metres
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.times[-1] - self.times[0])
+
+    def at(self, t: float) -> np.ndarray:
+        """Keypoints at time t (s from the start), linearly interpolated, clamped at the ends."""
+        flat = self.keypoints.reshape(len(self.times), -1)
+        k = int(np.clip(np.searchsorted(self.times, t) - 1, 0, len(self.times) - 2))
+        t0, t1 = self.times[k], self.times[k + 1]
+        a = float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0))
+        return ((1 - a) * flat[k] + a * flat[k + 1]).reshape(6, 3)
+
+
+def _assembly(path: Path, rate_hz: float) -> Recording:
+    from stlie.data import assembly
+    from stlie.data.textfile import read_table
+    from stlie.skeleton import to_z_up
+
+    table = read_table(path, 18, None, allow_nan=True)
+    kp = assembly.to_arm_order(table)
+    segments, report = assembly.clean_keypoints(kp, assembly.CleaningConfig(rate_hz=rate_hz), source=str(path))
+    segments = [s for s in segments if np.all(np.isfinite(s.keypoints))]
+    if not segments:
+        raise DataError(f"{path}: no clean stretch with all six keypoints tracked ({report})")
+    seg = max(segments, key=len)
+    return Recording(f"{path.name} (assembly, {rate_hz:g} Hz assumed)", np.arange(len(seg)) / rate_hz, to_z_up(seg.keypoints, assembly.UP_AXIS_CAMERA))
+
+
+def _cmu(path: Path) -> Recording:
+    from stlie.data.textfile import read_table
+    from stlie.skeleton import CMU, arm_keypoints_from_body, forward_kinematics
+
+    frames = read_table(path, 117, ",")[::2]  # 120 Hz -> 60 Hz is plenty for the link
+    pos, _ = forward_kinematics(CMU, frames)
+    kp = arm_keypoints_from_body(CMU, pos)
+    return Recording(f"{path.name} (CMU mocap)", np.arange(len(kp)) / 60.0, kp)
+
+
+def load_source(spec: str | None, source_rate_hz: float = 30.0) -> Recording:
+    """``None``/"bundled" -> the generated demo motion; otherwise a file (see the module docstring)."""
+    if spec in (None, "bundled"):
+        from sim.operator_motion import bundled_motion
+
+        m = bundled_motion()
+        return Recording("bundled generated motion (60 s)", m.times - m.times[0], m.keypoints[:, :6])
+    path = Path(spec)
+    if not path.is_file():
+        raise DataError(f"operator source {path} does not exist; pass an .npz recording, an assembly or CMU text file, or omit --source for the bundled motion")
+    if path.suffix == ".npz":
+        from sim.operator_motion import load_npz
+
+        m = load_npz(path)
+        return Recording(path.name, m.times - m.times[0], m.keypoints[:, :6])
+    head = path.open("rb").read(2)
+    import gzip
+
+    text = (gzip.open(path, "rt").readline() if head == b"\x1f\x8b" else path.open().readline()).strip()
+    cols = len(text.split(",")) if "," in text else len(text.split())
+    if cols == 18:
+        return _assembly(path, source_rate_hz)
+    if cols == 117:
+        return _cmu(path)
+    raise DataError(f"{path}: {cols} columns; supported recordings have 18 (assembly xyz) or 117 (CMU expmap) columns, or are .npz")

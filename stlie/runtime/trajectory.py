@@ -1,0 +1,58 @@
+"""A predicted operator trajectory and its sampling on the rotation group.
+
+The predictor thread publishes one of these per new operator frame; the control loop
+samples it at (now + actuation lead) without ever waiting. Between predicted frames each
+bone rotation is interpolated geodesically: R(a) = R_k exp(a log(R_k^T R_{k+1})).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stlie import lie
+from stlie.features import arm_lie_to_torso_keypoints
+
+SIDES = {"left": (0, 1, 2), "right": (3, 4, 5)}
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    t0: float  #: robot-clock capture time of frame 0 (the latest observed frame)
+    rate_hz: float
+    frames: np.ndarray  #: (H+1, 18) arm_lie frames; frame 0 observed, 1..H predicted
+    lengths: np.ndarray  #: (6,) operator bone lengths used to rebuild positions (m)
+    method: str = "none"
+    created: float = 0.0  #: robot time the prediction was published
+
+    @property
+    def t_end(self) -> float:
+        return self.t0 + (len(self.frames) - 1) / self.rate_hz
+
+    def sample_frame(self, t: float) -> tuple[np.ndarray, bool]:
+        """arm_lie frame at robot time t, and whether t lay beyond the predicted span (then held)."""
+        x = (t - self.t0) * self.rate_hz
+        last = len(self.frames) - 1
+        beyond = x > last + 1e-9
+        x = min(max(x, 0.0), float(last))
+        k = min(int(np.floor(x)), max(last - 1, 0))
+        a = x - k
+        if last == 0 or a <= 0.0:
+            return self.frames[min(k, last)], beyond
+        w0 = self.frames[k].reshape(-1, 3)
+        w1 = self.frames[k + 1].reshape(-1, 3)
+        r0 = lie.exp(w0)
+        step = lie.log(np.swapaxes(r0, -1, -2) @ lie.exp(w1))
+        return lie.log(r0 @ lie.exp(a * step)).reshape(-1), beyond
+
+    def sample_keypoints(self, t: float) -> tuple[np.ndarray, bool]:
+        """(6, 3) torso-frame arm keypoints at robot time t."""
+        frame, beyond = self.sample_frame(t)
+        return arm_lie_to_torso_keypoints(frame, self.lengths), beyond
+
+
+def side_keypoints(keypoints: np.ndarray, side: str) -> dict[str, np.ndarray]:
+    """(6, 3) ARM_KEYPOINTS -> the retargeters' dict for one arm."""
+    s, e, w = SIDES[side]
+    return {"shoulder": keypoints[s], "elbow": keypoints[e], "wrist": keypoints[w]}
