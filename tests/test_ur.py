@@ -231,18 +231,20 @@ def test_connection_drop_is_detected_in_bounded_time(emu, cfg, mode):
 
 @pytest.mark.timeout(30)
 def test_rtde_watchdog_stops_script_when_calls_cease(emu, cfg):
-    robot = URRobot(cfg, host=emu.host, stale_after_s=STALE_S, watchdog_hz=5.0)
+    # A 2 Hz (500 ms) watchdog: wide enough that a loaded CI machine's stalls (up to ~100 ms
+    # seen here) never trip it while calls keep coming every 20 ms.
+    robot = URRobot(cfg, host=emu.host, stale_after_s=STALE_S, watchdog_hz=2.0)
     with robot:
         q = robot.read_state().position
-        for _ in range(30):  # calls every 20 ms keep a 5 Hz (200 ms) watchdog fed
+        for _ in range(30):
             robot.command_positions(q)
             time.sleep(0.02)
             robot.read_state()
         assert not _events(emu, "watchdog")
-        time.sleep(0.6)  # this side "freezes"
+        time.sleep(1.5)  # this side "freezes"
         with pytest.raises(RobotError, match="no longer running"):
             robot.read_state()
-    assert _events(emu, "watchdog")[0]["min_frequency"] == 5.0
+    assert _events(emu, "watchdog")[0]["min_frequency"] == 2.0
 
 
 @pytest.mark.timeout(30)
