@@ -171,6 +171,10 @@ class Session:
         emulator = operator = op_thread = None
         monitor = None
         timing = LoopTiming(self.rate)
+        switch = sys.getswitchinterval()
+        # The predictor thread holds the GIL between torch ops; switch threads every 0.2 ms
+        # (default 5 ms) so the control loop is never kept waiting a whole period.
+        sys.setswitchinterval(0.0002)
         self.link = RobotLink(opts.listen or 0, host="0.0.0.0" if opts.listen else "127.0.0.1", key=key, insecure=opts.insecure,
                               fallback_latency_s=opts.latency, on_frame=self._on_frame)
         try:
@@ -206,6 +210,7 @@ class Session:
 
             timing = run_loop(tick, self.rate, None if self.demo else opts.duration, stop)
         finally:
+            sys.setswitchinterval(switch)
             stop.set()
             if monitor is not None:
                 monitor.join(timeout=1.0)

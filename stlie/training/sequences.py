@@ -137,16 +137,20 @@ def build(root: Path, cfg: DataConfig, min_frames: int) -> MotionSet:
 def model_norm(fmt: MotionFormat, train: list[np.ndarray]) -> tuple[NormStats, np.ndarray]:
     """Normalisation for the model input and the loss mask over the model's dims.
 
-    Human3.6M keeps the paper's 54 moving dims. The arm format keeps every dim so each bone
-    stays a triplet for the encoder (a minimal rotation from x has no x component, so a
-    third of the dims are constant); those are masked out of the loss instead.
+    Human3.6M keeps the paper's 54 moving dims, z-scored per dim. The arm format keeps every
+    dim so each bone stays a triplet for the encoder (a minimal rotation from x has no x
+    component, so a third of the dims are constant; they are masked out of the loss), and
+    scales all dims by one shared factor: per-dim z-scores would blow up the nearly still
+    clavicles (std ~0.02 rad) and make the loss chase their wiggles instead of the arms.
+    With one scale the bone-length weighted loss stays a physical quantity (length x angle).
     """
     stats = compute_stats(train)
     if fmt.name == "h36m_expmap":
         return stats, np.ones(stats.dims_used.size)
     mask = np.zeros(stats.dim)
     mask[stats.dims_used] = 1.0
-    full = NormStats(stats.mean, stats.std, np.arange(stats.dim), np.array([], dtype=np.int64), stats.threshold)
+    scale = float(np.sqrt(np.mean(stats.std[stats.dims_used] ** 2)))
+    full = NormStats(stats.mean, np.full(stats.dim, scale), np.arange(stats.dim), np.array([], dtype=np.int64), stats.threshold)
     return full, mask
 
 

@@ -1,0 +1,79 @@
+"""Predictor benchmark: inference latency at batch 1 on one thread, parameters, training throughput.
+
+    python benchmarks/bench_predictors.py --out runs/bench/predictors.json
+
+Latency is measured at the runtime's window (the model's 25 frames) for the horizons the
+runtime asks for: 8 frames (200 ms latency + lead + margin) and 28 frames (1000 ms).
+Run it on an otherwise idle machine: p99 measures the scheduler as much as the model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def _latency(fn, n: int) -> tuple[float, float]:
+    for _ in range(10):
+        fn()
+    ts = []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.percentile(ts, 50) * 1e3), float(np.percentile(ts, 99) * 1e3)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", default="arm_sthrn")
+    ap.add_argument("--n", type=int, default=500, help="timed calls per case")
+    ap.add_argument("--train-steps", type=int, default=20)
+    ap.add_argument("--out", default="runs/bench/predictors.json")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    from stlie.models.predictor import make_predictor
+
+    rng = np.random.default_rng(0)
+    rows = []
+    sthrn = make_predictor("sthrn", "arm_lie", checkpoint=args.checkpoint)
+    window = sthrn.min_window
+    obs = sthrn.norm.mean + 0.1 * rng.normal(size=(window, sthrn.norm.dim))
+    for method in ("none", "constant_velocity", "damped_velocity", "sthrn"):
+        p = sthrn if method == "sthrn" else make_predictor(method, "arm_lie")
+        params = p.model.num_parameters() if method == "sthrn" else 0
+        for horizon in (8, 28):
+            p50, p99 = _latency(lambda: p.predict(obs, horizon), args.n)
+            rows.append({"method": method, "window": window, "horizon": horizon, "p50_ms": p50, "p99_ms": p99, "parameters": params})
+    # Training throughput of the shipped architecture on random windows (forward + backward + Adam).
+    model = sthrn.model.train()
+    opt = torch.optim.Adam(model.parameters(), 1e-3)
+    batch = torch.randn(32, window + 26, model.cfg.input_dim)
+    torch.set_num_threads(2)
+    t = time.perf_counter()
+    for _ in range(args.train_steps):
+        loss = (model(batch[:, :window], 26) - batch[:, window:]).pow(2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    train_wps = args.train_steps * 32 / (time.perf_counter() - t)
+    result = {"machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads for training, 1 for inference",
+              "torch": torch.__version__, "latency": rows, "training_windows_per_s": train_wps}
+    print(f"{'method':>18} {'window':>6} {'horizon':>7} {'p50 ms':>8} {'p99 ms':>8} {'params':>9}")
+    for r in rows:
+        print(f"{r['method']:>18} {r['window']:>6} {r['horizon']:>7} {r['p50_ms']:8.3f} {r['p99_ms']:8.3f} {r['parameters']:>9,}")
+    print(f"training throughput (batch 32, horizon 26, 2 threads): {train_wps:.0f} windows/s")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
