@@ -41,9 +41,12 @@ def joint_weights(skeleton: Skeleton) -> np.ndarray:
     return w / w.max()
 
 
-def weighted_l2(pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """Mean over batch and time of sum_d w_d (pred_d - target_d)^2 / sum_d w_d."""
-    return ((pred - target) ** 2 * weights).sum(-1).mean() / weights.sum()
+def weighted_l2(pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor, horizon_weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean over batch and time of sum_d w_d (pred_d - target_d)^2 / sum_d w_d (time optionally weighted)."""
+    per_frame = ((pred - target) ** 2 * weights).sum(-1) / weights.sum()  # [B, L]
+    if horizon_weights is not None:
+        per_frame = per_frame * horizon_weights[: per_frame.shape[1]]
+    return per_frame.mean()
 
 
 def make_loss_weights(kind: str, per_dim: np.ndarray, mask: np.ndarray) -> torch.Tensor:

@@ -65,6 +65,13 @@ class STHRNConfig:
     #: initialisation). False gives the literal form.
     normalise_gates: bool = True
     decoder_hidden: int | None = None  #: defaults to bones * hidden_per_bone
+    #: Decoder initial state: "mean" (paper, section 4.2: means over the encoder's frames) or
+    #: "last" (the newest frame's states). Mean pooling with weights shared across frames
+    #: keeps almost no trace of which frame is newest, so the decoder cannot see the
+    #: current velocity; "last" keeps it (see the README's measurements).
+    decoder_init: str = "mean"
+    #: Feed the first decoder layer [x_{k-1}, x_{k-1} - x_{k-2}] instead of x_{k-1} alone.
+    decoder_velocity: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -190,7 +197,9 @@ class StructuredDecoder(nn.Module):
         self.enc_dim = cfg.bones * cfg.hidden_per_bone
         self.bridge_h = nn.Linear(self.enc_dim, hd) if hd != self.enc_dim else nn.Identity()
         self.bridge_c = nn.Linear(self.enc_dim, hd) if hd != self.enc_dim else nn.Identity()
-        self.first = nn.LSTMCell(cfg.input_dim, hd)
+        if cfg.decoder_init not in ("mean", "last"):
+            raise ValueError(f"decoder_init must be 'mean' or 'last', not {cfg.decoder_init!r}")
+        self.first = nn.LSTMCell(cfg.input_dim * (2 if cfg.decoder_velocity else 1), hd)
         self.spine = nn.LSTMCell(hd, hd)
         layout = cfg.layout
         self.limb_names = [n for n in layout.chains if n != layout.spine]
@@ -221,21 +230,28 @@ class StructuredDecoder(nn.Module):
         for n in self.limb_names:
             self.groups.setdefault(self.limb_cell_of[n], []).append(n)
 
-    def forward(self, seed: torch.Tensor, h: torch.Tensor, c: torch.Tensor, g_t: torch.Tensor, horizon: int) -> torch.Tensor:
-        """seed: [B, D] last observed frame; encoder states -> predictions [B, horizon, D]."""
+    def forward(self, seed: torch.Tensor, h: torch.Tensor, c: torch.Tensor, g_t: torch.Tensor, horizon: int,
+                previous: torch.Tensor | None = None) -> torch.Tensor:
+        """seed: [B, D] last observed frame (previous: the one before); encoder states -> [B, horizon, D]."""
         B = seed.shape[0]
         hf, cf = h.flatten(2), c.flatten(2)  # [B, T, J*H]
-        h0 = self.bridge_h(hf.mean(1))
-        c0 = self.bridge_c(cf.mean(1))
-        hs = self.bridge_h(torch.cat([g_t.flatten(1)[:, None], hf], 1).mean(1))
+        if self.cfg.decoder_init == "last":
+            h0, c0 = self.bridge_h(hf[:, -1]), self.bridge_c(cf[:, -1])
+            hs = self.bridge_h(0.5 * (g_t.flatten(1) + hf[:, -1]))
+        else:
+            h0 = self.bridge_h(hf.mean(1))
+            c0 = self.bridge_c(cf.mean(1))
+            hs = self.bridge_h(torch.cat([g_t.flatten(1)[:, None], hf], 1).mean(1))
         state_first = (h0, c0)
         state_spine = (hs, c0)
         state_group = {k: (seed.new_zeros(B * len(v), self.hd),) * 2 for k, v in self.groups.items()}
         zero = seed.new_zeros(B, 1)
         x = seed
+        x_prev = previous if previous is not None else seed
         outs = []
         for _ in range(horizon):
-            state_first = self.first(x, state_first)
+            inp = torch.cat([x, x - x_prev], 1) if self.cfg.decoder_velocity else x
+            state_first = self.first(inp, state_first)
             state_spine = self.spine(state_first[0], state_spine)
             s_out = state_spine[0]
             pieces = {self.order[0]: self.heads[self.order[0]](s_out)}
@@ -245,7 +261,7 @@ class StructuredDecoder(nn.Module):
                 for k, n in enumerate(names):
                     pieces[n] = self.heads[n](state_group[key][0][k * B : (k + 1) * B])
             delta = torch.cat([pieces[n] for n in self.order] + [zero], 1)[:, self.gather_idx]
-            x = x + delta
+            x_prev, x = x, x + delta
             outs.append(x)
         return torch.stack(outs, 1)
 
@@ -266,7 +282,7 @@ class STHRN(nn.Module):
             raise PoseError(f"ST-HRN needs at least 3 observed frames, got {observed.shape[1]}")
         enc_in, seed = observed[:, :-1], observed[:, -1]
         h, c, g_t = self.encoder(enc_in)
-        return self.decoder(seed, h, c, g_t, horizon)
+        return self.decoder(seed, h, c, g_t, horizon, previous=enc_in[:, -1])
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())

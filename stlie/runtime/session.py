@@ -148,6 +148,10 @@ class Session:
         predictor = make_predictor(method, "arm_lie", checkpoint=self.opts.checkpoint if method == "sthrn" else None)
         runner = PredictorRunner(predictor, self.history, self.cfg.actuation_lead_s, lambda: self.link.latency() if self.link else self.opts.latency)
         fk = getattr(getattr(robot, "arm", None), "fk", None)
+        if fk is None and self.cfg.model:  # hardware: the robot's MuJoCo model gives the end effector
+            from sim.mujoco_arm import MujocoArm
+
+            fk = MujocoArm(self.cfg.model, ee_site=self.cfg.retarget.ee_site).fk
         return Pipeline(name, runner, robot, make_retargeter(self.cfg), SafetyLayer(self.cfg, 1.0 / self.rate), self.cfg.retarget.arm, self.cfg.actuation_lead_s, fk)
 
     def _make_robots(self):

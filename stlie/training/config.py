@@ -35,6 +35,8 @@ class ModelConfig:
     dropout: float = 0.1
     normalise_gates: bool = True
     decoder_hidden: int | None = None
+    decoder_init: str = "mean"  #: "mean" (paper) or "last"; see stlie.models.sthrn.STHRNConfig
+    decoder_velocity: bool = False
 
 
 @dataclass
@@ -50,6 +52,10 @@ class TrainConfig:
     max_horizon: int = 100  #: longest rollout allowed at inference
     loss: str = "bone_weighted"  #: or "l2"
     grad_clip: float = 5.0
+    #: "uniform" (the paper: every predicted frame counts the same) or "inverse_zero_velocity":
+    #: frame k's error divided by zero-velocity's mean error at k on the training windows, so
+    #: the first 100 ms matter as much as the last (far larger) second-long errors.
+    horizon_weighting: str = "uniform"
     input_noise: float = 0.0  #: std (normalised units) of noise added to observed frames in training
     weight_decay: float = 0.0
     seed: int = 0

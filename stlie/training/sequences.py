@@ -24,6 +24,10 @@ from stlie.training.config import DataConfig
 
 #: Arm takes whose bone vectors move less than this (rad, std over time) carry no arm motion.
 STATIC_ARM_STD = 0.02
+#: A bone vector changing by more than this between two model frames (0.6 rad in 40 ms, i.e.
+#: 15 rad/s) is a recording artefact, not motion: CMU takes open with one calibration T-pose
+#: frame, and mocap and OpenPose have occasional glitches. Sequences are split there.
+MAX_FRAME_STEP = 0.6
 
 
 @dataclass
@@ -40,6 +44,14 @@ def _resample_positions(kp: np.ndarray, src_hz: float, dst_hz: float) -> np.ndar
     flat = kp.reshape(len(kp), -1)
     out = np.stack([np.interp(t_dst, t_src, flat[:, k]) for k in range(flat.shape[1])], axis=1)
     return out.reshape((len(t_dst),) + kp.shape[1:])
+
+
+def split_at_jumps(feats: np.ndarray, max_step: float = MAX_FRAME_STEP) -> list[np.ndarray]:
+    """Split a (N, D) sequence wherever any dim jumps by more than ``max_step`` between frames."""
+    if len(feats) < 2:
+        return [feats]
+    bad = np.flatnonzero(np.abs(np.diff(feats, axis=0)).max(axis=1) > max_step) + 1
+    return [p for p in np.split(feats, bad) if len(p)]
 
 
 def _finite_runs(kp: np.ndarray, min_len: int = 2) -> list[np.ndarray]:
@@ -114,9 +126,23 @@ def build_arm(root: Path, cfg: DataConfig, min_frames: int) -> MotionSet:
         desc["generated"] = f"{cfg.generated_minutes:g} min of sim.operator_motion (seeds 1..), 1 min validation (seed 1000)"
     if cfg.mirror:
         train = train + [(n + "/mirror", mirror_keypoints(kp)) for n, kp in train]
-    to_feats = lambda items: [keypoints_to_arm_lie(kp)[0] for _, kp in items if len(kp) >= min_frames]  # noqa: E731
+    cuts = {"train": 0, "val": 0}
+
+    def to_feats(items, split):
+        out = []
+        for _, kp in items:
+            if len(kp) < 2:
+                continue
+            feats = keypoints_to_arm_lie(kp)[0]
+            pieces = split_at_jumps(feats)
+            cuts[split] += len(pieces) - 1
+            out += [p for p in pieces if len(p) >= min_frames]
+        return out
+
+    train_f, val_f = to_feats(train, "train"), to_feats(val, "val")
+    desc["split_at_jumps"] = {**cuts, "max_step_rad": MAX_FRAME_STEP}
     desc.update({"kind": "arm", "rate_hz": cfg.rate_hz, "licences": "CMU mocap (free for research and products, not resold as data); assembly data MIT"})
-    return MotionSet(ARM_LIE, to_feats(train), to_feats(val), desc)
+    return MotionSet(ARM_LIE, train_f, val_f, desc)
 
 
 def build_h36m(root: Path, cfg: DataConfig, min_frames: int) -> MotionSet:

@@ -71,7 +71,7 @@ def build_model_config(cfg: TrainConfig, input_dim: int, layout) -> STHRNConfig:
         input_dim=input_dim, layout=layout, window=m.window, hidden_per_bone=m.hidden_per_bone,
         recurrent_steps=m.recurrent_steps, per_frame_weights=m.per_frame_weights,
         share_limb_weights=m.share_limb_weights, dropout=m.dropout, normalise_gates=m.normalise_gates,
-        decoder_hidden=m.decoder_hidden,
+        decoder_hidden=m.decoder_hidden, decoder_init=m.decoder_init, decoder_velocity=m.decoder_velocity,
     )  # fmt: skip
 
 
@@ -93,6 +93,7 @@ class Trainer:
         self.train_sampler = WindowSampler(norm_seqs(self.motion.train), length)
         self.val_sampler = WindowSampler(norm_seqs(self.motion.val), length) if self.motion.val else None
         self.val_batch = self.val_sampler.batch(np.random.default_rng(cfg.seed + 10_000), cfg.val_windows) if self.val_sampler else None
+        self.horizon_w = self._horizon_weights()
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.step = 0
         self.best_val = math.inf
@@ -101,6 +102,18 @@ class Trainer:
         self.progress = progress and self.dist.rank == 0
         self.ddp = torch.nn.parallel.DistributedDataParallel(self.model) if self.dist.enabled else self.model
         self._resume()
+
+    def _horizon_weights(self) -> torch.Tensor:
+        h = self.cfg.horizon
+        if self.cfg.horizon_weighting == "uniform":
+            return torch.ones(h)
+        if self.cfg.horizon_weighting != "inverse_zero_velocity":
+            raise ConfigError(f"horizon_weighting must be 'uniform' or 'inverse_zero_velocity', not '{self.cfg.horizon_weighting}'")
+        b = torch.from_numpy(self.train_sampler.batch(np.random.default_rng(self.cfg.seed + 20_000), 512))
+        w = self.cfg.model.window + 1
+        zv = ((b[:, w - 1 : w] - b[:, w:]) ** 2 * self.weights).sum(-1).mean(0)
+        inv = 1.0 / zv.clamp_min(1e-8)
+        return inv / inv.mean()
 
     # --- checkpoints -----------------------------------------------------------------
     def _resume(self) -> None:
@@ -150,7 +163,7 @@ class Trainer:
             obs = obs + noise * torch.randn_like(obs) * (self.weights > 0)
         target = batch[:, self.cfg.model.window + 1 :]
         pred = model(obs, self.cfg.horizon)
-        return weighted_l2(pred, target, self.weights)
+        return weighted_l2(pred, target, self.weights, self.horizon_w)
 
     def train_step(self) -> float:
         rng = np.random.default_rng([self.cfg.seed, self.step])
