@@ -25,7 +25,7 @@ from stlie.errors import ConfigError, SafetyError
 #: A clamp "fired" when it moved a joint by more than this (rad).
 FIRED_EPS = 1e-12
 #: Start-up ends once every joint is this close to the target (rad).
-STARTUP_TOLERANCE = 1e-3
+STARTUP_TOLERANCE = 1e-2  # rad; tracking applies the rate limits too, so the hand-off never jumps
 #: Extra room (m) around the workspace box before the safety check rejects a command.
 WORKSPACE_MARGIN = 0.02
 

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from robots.backends.sim import SimRobot
 from robots.config import RobotConfig, SafetyConfig, load_robot_config
 from robots.safety import (
+    STARTUP_TOLERANCE,
     SafetyLayer,
     approach,
     box_distance,
@@ -147,7 +148,7 @@ def test_startup_from_far_pose_never_jumps(start: np.ndarray, target: np.ndarray
         check(cmd)
         assert np.max(np.abs(check.vel)) <= layer.startup_speed + 1e-6
     assert layer.state.value == "tracking"
-    np.testing.assert_allclose(cmd, clamp_to_limits(target, layer.lower, layer.upper), atol=1e-3)
+    np.testing.assert_allclose(cmd, clamp_to_limits(target, layer.lower, layer.upper), atol=STARTUP_TOLERANCE)  # hand-off to tracking happens within the tolerance
 
 
 # ----------------------------------------------------------------------------- watchdog

@@ -12,23 +12,29 @@ data:
   assembly_rate_hz: 30.0
   assembly_val_task: 4
   mirror: true
-  generated_minutes: 10   # project-generated tabletop motion (seeds 1-10; the demo is seed 0)
+  generated_minutes: 60   # project-generated tabletop motion (seeds 1-60; the demo is seed 0)
 model:
   hidden_per_bone: 16
   recurrent_steps: 4
   window: 24           # ~1 s of history (+1 seed frame)
   per_frame_weights: false
-  dropout: 0.2
-steps: 4000
+  # Our options, measured on the arm validation split (README, "Shipped model"): the paper's
+  # decoder (mean-pooled init, position residual) never beat zero velocity there.
+  decoder_init: last
+  decoder_velocity: true
+  residual: velocity
+  dropout: 0.1
+steps: 1500
 batch_size: 32
 lr: 0.002
 lr_decay: 0.05
 horizon: 26           # 1.04 s: covers 1000 ms latency plus the actuation lead
 max_horizon: 50
 loss: bone_weighted
-input_noise: 0.05       # tracker-like noise on the observed frames (normalised units)
+input_noise: 0.0
+horizon_weighting: inverse_zero_velocity   # every horizon frame counts as much as zero velocity's error there
 weight_decay: 0.0001
-val_every: 250
+val_every: 100
 checkpoint_every: 250
 val_windows: 256
 threads: 2

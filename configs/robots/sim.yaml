@@ -23,8 +23,8 @@ retarget:
   orientation: false
 safety:
   max_velocity: [3.14, 3.14, 3.14, 3.14, 3.14, 3.14]   # UR5e joint speed limit: 180 deg/s
-  max_acceleration: [10.0, 10.0, 10.0, 10.0, 10.0, 10.0]
+  max_acceleration: [30.0, 30.0, 30.0, 30.0, 30.0, 30.0]   # servoJ-style streaming; UR5e joints manage far more
   max_step: 0.02          # rad per 5 ms tick (4 rad/s), above max_velocity * dt
   hold_after_s: 0.25
   stop_after_s: 1.0
-  startup_speed: 0.5
+  startup_speed: 1.0

@@ -72,6 +72,11 @@ class STHRNConfig:
     decoder_init: str = "mean"
     #: Feed the first decoder layer [x_{k-1}, x_{k-1} - x_{k-2}] instead of x_{k-1} alone.
     decoder_velocity: bool = False
+    #: What each decoder step adds to: "position" (paper: x_k = x_{k-1} + head) or "velocity":
+    #: x_k = x_{k-1} + g * (x_{k-1} - x_{k-2}) + head, with a learned per-dim damping g in (0, 1)
+    #: starting at 0.8, so an untrained model is the damped-velocity baseline and training
+    #: learns corrections to it rather than velocity extrapolation from scratch.
+    residual: str = "position"
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -197,6 +202,10 @@ class StructuredDecoder(nn.Module):
         self.enc_dim = cfg.bones * cfg.hidden_per_bone
         self.bridge_h = nn.Linear(self.enc_dim, hd) if hd != self.enc_dim else nn.Identity()
         self.bridge_c = nn.Linear(self.enc_dim, hd) if hd != self.enc_dim else nn.Identity()
+        if cfg.residual not in ("position", "velocity"):
+            raise ValueError(f"residual must be 'position' or 'velocity', not {cfg.residual!r}")
+        # logit of the damping: sigmoid(1.386) = 0.8
+        self.damping_logit = nn.Parameter(torch.full((cfg.input_dim,), 1.386)) if cfg.residual == "velocity" else None
         if cfg.decoder_init not in ("mean", "last"):
             raise ValueError(f"decoder_init must be 'mean' or 'last', not {cfg.decoder_init!r}")
         self.first = nn.LSTMCell(cfg.input_dim * (2 if cfg.decoder_velocity else 1), hd)
@@ -225,6 +234,9 @@ class StructuredDecoder(nn.Module):
         inv = torch.full((cfg.input_dim,), len(flat), dtype=torch.long)  # unpredicted dims read a zero
         inv[torch.tensor(flat)] = torch.arange(len(flat))
         self.register_buffer("gather_idx", inv, persistent=False)
+        moving = torch.zeros(cfg.input_dim)
+        moving[torch.tensor(flat)] = 1.0
+        self.register_buffer("moving", moving, persistent=False)
         # Limbs that share a cell run as one batched call.
         self.groups: dict[str, list[str]] = {}
         for n in self.limb_names:
@@ -248,6 +260,8 @@ class StructuredDecoder(nn.Module):
         zero = seed.new_zeros(B, 1)
         x = seed
         x_prev = previous if previous is not None else seed
+        if previous is None and self.damping_logit is not None:
+            raise PoseError("the velocity residual needs the frame before the seed")
         outs = []
         for _ in range(horizon):
             inp = torch.cat([x, x - x_prev], 1) if self.cfg.decoder_velocity else x
@@ -261,6 +275,9 @@ class StructuredDecoder(nn.Module):
                 for k, n in enumerate(names):
                     pieces[n] = self.heads[n](state_group[key][0][k * B : (k + 1) * B])
             delta = torch.cat([pieces[n] for n in self.order] + [zero], 1)[:, self.gather_idx]
+            if self.damping_logit is not None:
+                # Only the predicted dims move; the constant ones stay where they are.
+                delta = delta + self.moving * torch.sigmoid(self.damping_logit) * (x - x_prev)
             x_prev, x = x, x + delta
             outs.append(x)
         return torch.stack(outs, 1)

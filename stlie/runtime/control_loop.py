@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-SPIN_S = 0.0015  #: busy-wait this long before a deadline; OS sleep wake-ups overshoot by ~0.1-1 ms
+SPIN_S = 0.0015  #: yield-wait this long before a deadline; OS sleep wake-ups overshoot by ~0.1-1 ms
 
 
 @dataclass
@@ -52,8 +52,9 @@ def run_loop(tick: Callable[[float], bool | None], rate_hz: float, duration_s: f
             remaining = deadline - time.perf_counter()
             if remaining <= 0:
                 break
-            if remaining > SPIN_S:
-                time.sleep(remaining - SPIN_S)
+            # Sleep most of the way, then yield (sleep(0) releases the GIL, so the predictor
+            # thread keeps running while this one waits out the last fraction of a millisecond).
+            time.sleep(remaining - SPIN_S if remaining > SPIN_S else 0)
         start = time.perf_counter()
         timing.starts.append(start)
         keep_going = tick(time.monotonic())

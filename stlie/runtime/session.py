@@ -31,7 +31,7 @@ from stlie.models.predictor import make_predictor
 from stlie.representation import torso_frame
 from stlie.runtime.control_loop import LoopTiming, run_loop
 from stlie.runtime.history import HistoryBuffer
-from stlie.runtime.predictor_runner import PredictorRunner
+from stlie.runtime.predictor_runner import PredictorRunner, RemotePredictor
 from stlie.runtime.sources import Recording, load_source
 from stlie.runtime.trajectory import side_keypoints
 from stlie.skeleton import ARM, arm_keypoints_with_root
@@ -60,6 +60,7 @@ class RunOptions:
     warmup_s: float = 2.0  #: excluded from the summary after the arm first tracks
     progress: bool = True
     realtime_sim: bool = True
+    predictor_process: bool = True  #: run the model in its own process (keeps the GIL free for the loop)
 
 
 @dataclass
@@ -76,14 +77,18 @@ class Pipeline:
     ee: object = None  #: q -> end-effector position, for the summary
     rows: list = field(default_factory=list)
     beyond: int = 0
+    _cache: tuple = (None, None)  #: (trajectory, target) when the trajectory is a single held frame
 
     def tick(self, now: float, data_age: float) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
         traj = self.runner.latest
         target = None
-        if traj is not None:
+        if traj is not None and len(traj.frames) == 1 and self._cache[0] is traj:
+            target = self._cache[1]  # a held pose retargets to the same joints: skip the IK
+        elif traj is not None:
             kp, beyond = traj.sample_keypoints(now + self.lead_s)
             self.beyond += beyond
             target = self.retargeter.retarget(side_keypoints(kp, self.side), self.side)
+            self._cache = (traj, target)
         current = self.robot.read_state().position
         cmd = self.safety.step(target, now, data_age, current)
         self.robot.command_positions(cmd)
@@ -96,19 +101,27 @@ def torso_keypoints(world_kp: np.ndarray) -> np.ndarray:
     return torso_frame(ARM, pts).to_local(pts)[1:]
 
 
-def _operator_thread(link, rec: Recording, start: float, stop: threading.Event, rate_hz: float | None = None) -> threading.Thread:
-    def play() -> None:
+def _operator_side(conn, source: str | None, source_rate: float, target: tuple, key: str | None, insecure: bool,
+                   delay: float, jitter: float, loss: float, seed: int, start: float) -> None:
+    """The operator's world, in its own process: the recording played over the emulated link."""
+    from sim.link_emulator import LinkEmulator
+    from stlie.link import OperatorLink
+
+    rec = load_source(source, source_rate)
+    emulator = LinkEmulator(target, delay=delay, jitter=jitter, loss=loss, seed=seed)
+    operator = OperatorLink(emulator.address, key=key, insecure=insecure)
+    conn.send("ready")
+    try:
         for t, kp in zip(rec.times, rec.keypoints):
             wait = start + t - time.monotonic()
-            if wait > 0 and stop.wait(wait):
-                return
-            if stop.is_set():
-                return
-            link.send_frame(kp.astype(np.float32), time.monotonic())
-
-    th = threading.Thread(target=play, name="operator", daemon=True)
-    th.start()
-    return th
+            if wait > 0 and conn.poll(wait):
+                break  # told to stop
+            operator.send_frame(kp.astype(np.float32), time.monotonic())
+        conn.poll(None)  # keep answering pings until the robot side is done
+    finally:
+        conn.send({"emulator": emulator.stats(), "operator": operator.stats()})
+        operator.close()
+        emulator.close()
 
 
 class Session:
@@ -126,6 +139,7 @@ class Session:
         self.last_arrival: float | None = None
         self.link = None
         self.latency_log: list[float] = []
+        self.world_stats: dict = {}
 
     # --- wiring -------------------------------------------------------------------------
     def _key(self) -> str | None:
@@ -145,7 +159,11 @@ class Session:
                 p.runner.notify()
 
     def _pipeline(self, name: str, method: str, robot) -> Pipeline:
-        predictor = make_predictor(method, "arm_lie", checkpoint=self.opts.checkpoint if method == "sthrn" else None)
+        checkpoint = self.opts.checkpoint if method == "sthrn" else None
+        if method == "sthrn" and self.opts.predictor_process:
+            predictor = RemotePredictor(method, "arm_lie", checkpoint)
+        else:
+            predictor = make_predictor(method, "arm_lie", checkpoint=checkpoint)
         runner = PredictorRunner(predictor, self.history, self.cfg.actuation_lead_s, lambda: self.link.latency() if self.link else self.opts.latency)
         fk = getattr(getattr(robot, "arm", None), "fk", None)
         if fk is None and self.cfg.model:  # hardware: the robot's MuJoCo model gives the end effector
@@ -163,7 +181,9 @@ class Session:
 
     # --- run ----------------------------------------------------------------------------
     def run(self) -> dict:
-        from stlie.link import OperatorLink, RobotLink
+        import multiprocessing as mp
+
+        from stlie.link import RobotLink
 
         opts = self.opts
         key = self._key()
@@ -172,13 +192,13 @@ class Session:
         reference = make_retargeter(self.cfg) if self.demo else None
         ref_fk = self.pipelines[0].ee
         stop = threading.Event()
-        emulator = operator = op_thread = None
+        operator_side = op_conn = None
         monitor = None
         timing = LoopTiming(self.rate)
         switch = sys.getswitchinterval()
-        # The predictor thread holds the GIL between torch ops; switch threads every 0.2 ms
+        # The predictor thread holds the GIL between torch ops; switch threads every 1 ms
         # (default 5 ms) so the control loop is never kept waiting a whole period.
-        sys.setswitchinterval(0.0002)
+        sys.setswitchinterval(0.001)
         self.link = RobotLink(opts.listen or 0, host="0.0.0.0" if opts.listen else "127.0.0.1", key=key, insecure=opts.insecure,
                               fallback_latency_s=opts.latency, on_frame=self._on_frame)
         try:
@@ -187,12 +207,18 @@ class Session:
             for p in self.pipelines:
                 p.runner.start()
             if self.demo:
-                from sim.link_emulator import LinkEmulator
-
-                emulator = LinkEmulator(self.link.address, delay=opts.latency, jitter=opts.jitter, loss=opts.loss, seed=opts.seed)
-                operator = OperatorLink(emulator.address, key=key, insecure=opts.insecure)
-                start = time.monotonic() + 0.2
-                op_thread = _operator_thread(operator, self.rec, start, stop)
+                # The operator and the emulated network run in a process of their own, as they
+                # would on another machine; CLOCK_MONOTONIC is shared, so `start` means the same there.
+                ctx = mp.get_context("spawn")
+                op_conn, child = ctx.Pipe()
+                start = time.monotonic() + 3.0
+                operator_side = ctx.Process(target=_operator_side, daemon=True, name="operator", args=(
+                    child, opts.source, opts.source_rate, self.link.address, key, opts.insecure,
+                    opts.latency, opts.jitter, opts.loss, opts.seed, start))
+                operator_side.start()
+                if not op_conn.poll(30.0):
+                    raise ConfigError("the operator process did not start within 30 s")
+                op_conn.recv()
             else:
                 start = time.monotonic()
             monitor = self._start_monitor(stop, start)
@@ -200,12 +226,7 @@ class Session:
 
             def tick(now: float) -> bool:
                 age = (now - self.last_arrival) if self.last_arrival is not None else 1e9
-                q_ref = None
-                if reference is not None:
-                    t_op = now - start
-                    if t_op >= 0:
-                        q_ref = reference.retarget(side_keypoints(torso_keypoints(self.rec.at(t_op)), self.cfg.retarget.arm), self.cfg.retarget.arm)
-                ref_rows.append((now, q_ref))
+                ref_rows.append((now, None))
                 for p in self.pipelines:
                     target, cmd, current = p.tick(now, age)
                     p.rows.append((now, cmd, current, p.safety.state, target))
@@ -220,14 +241,23 @@ class Session:
                 monitor.join(timeout=1.0)
             for p in self.pipelines:
                 p.runner.stop()
-            for obj in (operator, emulator, self.link):
-                if obj is not None:
-                    obj.close()
+            if operator_side is not None:
+                op_conn.send("stop")
+                if op_conn.poll(5.0):
+                    self.world_stats = op_conn.recv()
+                operator_side.join(timeout=5.0)
+                if operator_side.is_alive():
+                    operator_side.kill()
+            self.link.close()
             for _, _, robot in robots:
                 try:
                     robot.disconnect()
                 except Exception as exc:  # keep disconnecting the others
                     print(f"warning: disconnect failed: {exc}", file=sys.stderr)
+        if reference is not None:  # the true operator pose at every tick, retargeted after the run
+            side = self.cfg.retarget.arm
+            ref_rows = [(now, reference.retarget(side_keypoints(torso_keypoints(self.rec.at(now - start)), side), side) if now >= start else None)
+                        for now, _ in ref_rows]
         summary = self._summary(timing, ref_rows, ref_fk)
         if opts.log:
             self._write_log(opts.log, ref_rows)

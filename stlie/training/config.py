@@ -37,6 +37,7 @@ class ModelConfig:
     decoder_hidden: int | None = None
     decoder_init: str = "mean"  #: "mean" (paper) or "last"; see stlie.models.sthrn.STHRNConfig
     decoder_velocity: bool = False
+    residual: str = "position"  #: "position" (paper) or "velocity"; see stlie.models.sthrn.STHRNConfig
 
 
 @dataclass

@@ -71,7 +71,7 @@ def build_model_config(cfg: TrainConfig, input_dim: int, layout) -> STHRNConfig:
         input_dim=input_dim, layout=layout, window=m.window, hidden_per_bone=m.hidden_per_bone,
         recurrent_steps=m.recurrent_steps, per_frame_weights=m.per_frame_weights,
         share_limb_weights=m.share_limb_weights, dropout=m.dropout, normalise_gates=m.normalise_gates,
-        decoder_hidden=m.decoder_hidden, decoder_init=m.decoder_init, decoder_velocity=m.decoder_velocity,
+        decoder_hidden=m.decoder_hidden, decoder_init=m.decoder_init, decoder_velocity=m.decoder_velocity, residual=m.residual,
     )  # fmt: skip
 
 
