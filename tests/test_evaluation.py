@@ -57,7 +57,7 @@ def test_zero_velocity_reproduces_the_published_rows(data_root):
     from stlie.evaluation.h36m import HORIZONS_MS, evaluate
     from stlie.models.predictor import make_predictor
 
-    ref = json.loads((Path(__file__).resolve().parents[1] / "../shared/reference/paper_results.json").read_text())["h36m"]
+    ref = json.loads((data_root.parent / "reference/paper_results.json").read_text())["h36m"]
     res = evaluate(make_predictor("none", "h36m_expmap"), data_root, "euler", actions=["walking", "eating", "smoking", "greeting", "posing"])
     assert len(res.missing) == 4
     for action, ours in res.per_action.items():

@@ -5,12 +5,22 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-REFERENCE = Path(__file__).resolve().parents[2] / "../shared/reference/paper_results.json"
+def reference_file() -> Path | None:
+    """``paper_results.json`` beside the data folder (``<data root>/../reference``), if present."""
+    from stlie.data.paths import find_data_root
+
+    try:
+        p = find_data_root(None).parent / "reference" / "paper_results.json"
+    except Exception:
+        return None
+    return p if p.is_file() else None
 
 
 def paper_rows(path: Path | None = None) -> dict:
     """Published ST-HRN and zero-velocity rows per action from paper_results.json, or {} if absent."""
-    p = path or REFERENCE
+    p = path or reference_file()
+    if p is None:
+        return {}
     if not p.is_file():
         return {}
     data = json.loads(p.read_text())
