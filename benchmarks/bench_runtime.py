@@ -26,7 +26,11 @@ def main() -> None:
     args = ap.parse_args()
     from stlie.runtime.session import RunOptions, Session
 
-    rows = []
+    from stlie.runtime.control_loop import run_loop
+
+    # The floor: the same loop with nothing in it shows what the machine itself does.
+    empty = run_loop(lambda now: None, args.rate, args.duration).summary()
+    rows = [{"method": "(empty loop)", **empty, "predict_p50_ms": 0.0, "predict_p99_ms": 0.0, "ee_rms_mm": None}]
     for method in args.methods.split(","):
         s = Session(RunOptions(method=method, duration=args.duration, rate_hz=args.rate, compare=args.compare, progress=False)).run()
         name = "compensated" if method != "none" else "none"

@@ -22,6 +22,7 @@ import json
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="sim", help="robot name (configs/robots/<name>.yaml) or a YAML path")
     p.add_argument("--host", help="robot address (UR)")
+    p.add_argument("--port", help="serial port of a Dynamixel/Feetech arm (or an emulator's pty)")
     p.add_argument("--method", default="sthrn", choices=["none", "constant_velocity", "damped_velocity", "sthrn"], help="predictor")
     p.add_argument("--checkpoint", help="ST-HRN checkpoint (default: the bundled arm_sthrn)")
     p.add_argument("--latency", type=float, default=0.2, help="emulated one-way latency, s (demo mode)")
@@ -45,7 +46,7 @@ def main(args: argparse.Namespace) -> int:
 
     opts = RunOptions(robot=args.robot, method=args.method, checkpoint=args.checkpoint, latency=args.latency, jitter=args.jitter,
                       loss=args.loss, source=args.source, source_rate=args.source_rate, duration=args.duration, log=args.log,
-                      listen=args.listen, host=args.host, insecure=args.insecure, compare=not args.no_compare, view=args.view,
+                      listen=args.listen, host=args.host, port=args.port, insecure=args.insecure, compare=not args.no_compare, view=args.view,
                       seed=args.seed, rate_hz=args.rate)
     session = Session(opts)
     print(f"teleop run: robot {session.cfg.name} ({session.cfg.type}), method {opts.method}, "

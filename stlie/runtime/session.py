@@ -51,6 +51,7 @@ class RunOptions:
     log: str | None = None
     listen: int | None = None
     host: str | None = None
+    port: str | None = None  #: serial port override for servo arms
     insecure: bool = False
     key: str | None = None
     compare: bool = True
@@ -130,6 +131,8 @@ class Session:
         self.cfg: RobotConfig = load_robot_config(opts.robot)
         if opts.host:
             self.cfg.backend["host"] = opts.host
+        if opts.port:
+            self.cfg.backend["port"] = opts.port
         self.rate = opts.rate_hz or self.cfg.control_rate_hz
         self.demo = opts.listen is None
         self.rec = load_source(opts.source, opts.source_rate) if self.demo else None
