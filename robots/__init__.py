@@ -1,5 +1,5 @@
 """Robot side of the compensator: the robot protocol, backends, retargeting and safety."""
 
-from robots.robot import JointState, Robot
+from robots.robot import JointState, Robot, RobotBase
 
-__all__ = ["JointState", "Robot"]
+__all__ = ["JointState", "Robot", "RobotBase"]

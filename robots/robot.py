@@ -46,3 +46,34 @@ class Robot(Protocol):
     def __enter__(self) -> "Robot": ...
 
     def __exit__(self, *exc: object) -> None: ...
+
+
+class RobotBase:
+    """Plumbing every backend shares: joints and limits from its config, the context manager.
+
+    A backend sets ``self.config`` (RobotConfig), ``self._lower`` and ``self._upper`` (rad)
+    and implements connect, read_state, command_positions and disconnect.
+    """
+
+    config: "object"
+    _lower: np.ndarray
+    _upper: np.ndarray
+
+    @property
+    def joint_names(self) -> list[str]:
+        return list(self.config.joint_names)  # type: ignore[attr-defined]
+
+    @property
+    def lower_limits(self) -> np.ndarray:
+        return self._lower.copy()
+
+    @property
+    def upper_limits(self) -> np.ndarray:
+        return self._upper.copy()
+
+    def __enter__(self):
+        self.connect()  # type: ignore[attr-defined]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.disconnect()  # type: ignore[attr-defined]

@@ -25,7 +25,7 @@ import numpy as np
 
 from robots.calibration import Calibration, default_calibration_path, load_calibration
 from robots.config import RobotConfig
-from robots.robot import JointState
+from robots.robot import JointState, RobotBase
 from stlie.config import from_dict
 from stlie.errors import ConfigError, RobotError
 
@@ -78,7 +78,7 @@ class ServoSettings:
     limit_margin: float = 0.03  #: rad a joint may sit outside its limits at connect (then pulled in)
 
 
-class ServoArm:
+class ServoArm(RobotBase):
     """Base of :class:`DynamixelRobot` and :class:`FeetechRobot`; implements :class:`robots.robot.Robot`.
 
     Subclasses supply the SDK calls (``_sdk_*`` methods) and the register plan.
@@ -123,18 +123,6 @@ class ServoArm:
         self._missing: set[int] = set()
 
     # ------------------------------------------------------------------ Robot protocol
-    @property
-    def joint_names(self) -> list[str]:
-        return list(self.config.joint_names)
-
-    @property
-    def lower_limits(self) -> np.ndarray:
-        return self._lower.copy()
-
-    @property
-    def upper_limits(self) -> np.ndarray:
-        return self._upper.copy()
-
     @property
     def connected(self) -> bool:
         return self._connected
@@ -214,13 +202,6 @@ class ServoArm:
         except Exception as exc:
             log.warning("%s: closing %s failed: %s", self.config.name, self.settings.port, exc)
         self.port = None
-
-    def __enter__(self) -> "ServoArm":
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.disconnect()
 
     # ------------------------------------------------------------------ calibration support
     def open_passive(self) -> None:

@@ -14,7 +14,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from robots.config import RobotConfig
-from robots.robot import JointState
+from robots.robot import JointState, RobotBase
 from sim.mujoco_arm import MujocoArm
 from stlie.errors import ConfigError, RobotError, SafetyError
 
@@ -22,7 +22,7 @@ from stlie.errors import ConfigError, RobotError, SafetyError
 LIMIT_TOLERANCE = 1e-9
 
 
-class SimRobot:
+class SimRobot(RobotBase):
     """A simulated position-controlled arm built from a :class:`RobotConfig` (``type: sim``)."""
 
     def __init__(
@@ -74,18 +74,6 @@ class SimRobot:
 
     # ------------------------------------------------------------------ protocol
     @property
-    def joint_names(self) -> list[str]:
-        return list(self.config.joint_names)
-
-    @property
-    def lower_limits(self) -> np.ndarray:
-        return self._lower.copy()
-
-    @property
-    def upper_limits(self) -> np.ndarray:
-        return self._upper.copy()
-
-    @property
     def connected(self) -> bool:
         return self._connected
 
@@ -124,13 +112,6 @@ class SimRobot:
     def disconnect(self) -> None:
         self.arm.close()
         self._connected = False
-
-    def __enter__(self) -> "SimRobot":
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.disconnect()
 
     # ------------------------------------------------------------------ helpers
     def check_command(self, q: np.ndarray) -> np.ndarray:

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from robots.config import RobotConfig
-from robots.robot import JointState
+from robots.robot import JointState, RobotBase
 from stlie.config import from_dict
 from stlie.errors import ConfigError, RobotError, SafetyError
 
@@ -61,7 +61,7 @@ class URSettings:
     verbose: bool = False  #: let ur_rtde print to this terminal
 
 
-class URRobot:
+class URRobot(RobotBase):
     """A UR arm through ur_rtde (``type: ur``); implements :class:`robots.robot.Robot`."""
 
     def __init__(self, config: RobotConfig, **overrides: Any) -> None:
@@ -97,18 +97,6 @@ class URRobot:
         self.shutdown_steps: list[str] = []  #: what the last disconnect ran, e.g. ["servoStop", "stopScript"]
 
     # ------------------------------------------------------------------ Robot protocol
-    @property
-    def joint_names(self) -> list[str]:
-        return list(self.config.joint_names)
-
-    @property
-    def lower_limits(self) -> np.ndarray:
-        return self._lower.copy()
-
-    @property
-    def upper_limits(self) -> np.ndarray:
-        return self._upper.copy()
-
     @property
     def host(self) -> str:
         return self.settings.host
@@ -190,13 +178,6 @@ class URRobot:
                 self.shutdown_steps.append("killed")
             if conn is not None:
                 conn.close()
-
-    def __enter__(self) -> "URRobot":
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.disconnect()
 
     def __del__(self) -> None:
         if getattr(self, "_proc", None) is not None:
