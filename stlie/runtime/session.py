@@ -33,7 +33,8 @@ from stlie.runtime.control_loop import LoopTiming, run_loop
 from stlie.runtime.history import HistoryBuffer
 from stlie.runtime.predictor_runner import PredictorRunner, RemotePredictor
 from stlie.runtime.sources import Recording, load_source
-from stlie.runtime.trajectory import side_keypoints
+from stlie.features import arm_lie_to_torso_keypoints
+from stlie.runtime.trajectory import geodesic_blend, side_keypoints
 from stlie.skeleton import ARM, arm_keypoints_with_root
 
 
@@ -78,7 +79,33 @@ class Pipeline:
     ee: object = None  #: q -> end-effector position, for the summary
     rows: list = field(default_factory=list)
     beyond: int = 0
+    smooth_s: float = 0.03  #: time constant of the low-pass between consecutive forecasts
     _cache: tuple = (None, None)  #: (trajectory, target) when the trajectory is a single held frame
+    _shown: np.ndarray | None = None  #: the filtered frame sent to the retargeter last tick
+    _last_t: float | None = None
+
+    def sample(self, now: float) -> np.ndarray | None:
+        """Torso-frame keypoints the robot should be at when this tick's command lands.
+
+        Each new forecast starts from a newer observation, so it differs a little (measured
+        p99 15 mm at the wrist) from the last one at the same instant. A first-order low-pass
+        on SO(3) with time constant ``smooth_s`` takes those steps out of the command instead of
+        leaving them to the acceleration limit; sampling ``smooth_s`` further ahead cancels the
+        filter's lag on a steady motion.
+        """
+        traj = self.runner.latest
+        if traj is None:
+            return None
+        t = now + self.lead_s + self.smooth_s
+        frame, beyond = traj.sample_frame(t)
+        self.beyond += beyond
+        if self._shown is None or self._last_t is None or self.smooth_s <= 0:
+            self._shown = frame
+        else:
+            beta = 1.0 - np.exp(-max(now - self._last_t, 0.0) / self.smooth_s)
+            self._shown = geodesic_blend(self._shown, frame, beta)
+        self._last_t = now
+        return arm_lie_to_torso_keypoints(self._shown, traj.lengths)
 
     def tick(self, now: float, data_age: float) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
         traj = self.runner.latest
@@ -86,8 +113,7 @@ class Pipeline:
         if traj is not None and len(traj.frames) == 1 and self._cache[0] is traj:
             target = self._cache[1]  # a held pose retargets to the same joints: skip the IK
         elif traj is not None:
-            kp, beyond = traj.sample_keypoints(now + self.lead_s)
-            self.beyond += beyond
+            kp = self.sample(now) if len(traj.frames) > 1 else traj.sample_keypoints(now)[0]
             target = self.retargeter.retarget(side_keypoints(kp, self.side), self.side)
             self._cache = (traj, target)
         current = self.robot.read_state().position

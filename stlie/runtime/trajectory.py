@@ -17,6 +17,17 @@ from stlie.features import arm_lie_to_torso_keypoints
 SIDES = {"left": (0, 1, 2), "right": (3, 4, 5)}
 
 
+def geodesic_blend(f0: np.ndarray, f1: np.ndarray, a: float) -> np.ndarray:
+    """Per-bone point a of the way from frame f0 to f1 on SO(3) (frames are (..., 18) arm_lie)."""
+    if a <= 0.0:
+        return f0
+    if a >= 1.0:
+        return f1
+    r0 = lie.exp(f0.reshape(-1, 3))
+    step = lie.log(np.swapaxes(r0, -1, -2) @ lie.exp(f1.reshape(-1, 3)))
+    return lie.log(r0 @ lie.exp(a * step)).reshape(f0.shape)
+
+
 @dataclass(frozen=True)
 class Trajectory:
     t0: float  #: robot-clock capture time of frame 0 (the latest observed frame)
@@ -40,11 +51,7 @@ class Trajectory:
         a = x - k
         if last == 0 or a <= 0.0:
             return self.frames[min(k, last)], beyond
-        w0 = self.frames[k].reshape(-1, 3)
-        w1 = self.frames[k + 1].reshape(-1, 3)
-        r0 = lie.exp(w0)
-        step = lie.log(np.swapaxes(r0, -1, -2) @ lie.exp(w1))
-        return lie.log(r0 @ lie.exp(a * step)).reshape(-1), beyond
+        return geodesic_blend(self.frames[k], self.frames[k + 1], a), beyond
 
     def sample_keypoints(self, t: float) -> tuple[np.ndarray, bool]:
         """(6, 3) torso-frame arm keypoints at robot time t."""
