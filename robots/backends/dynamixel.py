@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from robots.backends.servo_common import guarded, read_or_wait, ServoArm, open_error
+from robots.backends.servo_common import guarded, read_or_wait, ServoArm
 from stlie.errors import RobotError
 
 #: register: (address, size). Kept here, not imported from sim/, so the emulator stays an independent oracle.
@@ -69,31 +69,12 @@ class DynamixelRobot(ServoArm):
     velocity_unit = 0.229 * 2.0 * math.pi / 60.0  #: rad/s per Present_Velocity unit (0.229 rpm)
 
     # ------------------------------------------------------------------ SDK plumbing
-    def _sdk_open(self) -> None:
-        self.sdk = sdk = self._import_sdk("dynamixel_sdk")
-        port = _port_class(sdk)(self.settings.port)
-        port.margin_ms = self.timeout_ms
-        self.ph = sdk.PacketHandler(2.0)
-        try:
-            opened = port.openPort()
-        except Exception as exc:
-            raise open_error(exc, self.settings.port) from exc
-        if not opened:
-            raise RobotError(f"cannot open {self.settings.port}")
-        self.port = port
-        if not port.setBaudRate(self.settings.baudrate):
-            raise RobotError(f"{self.settings.baudrate} is not a baud rate dynamixel_sdk supports; use one of "
-                             f"57600, 115200, 1000000, 2000000, 3000000, 4000000 (backend.baudrate)")
+    sdk_module = "dynamixel_sdk"
+    packet_protocol = 2.0
+    supported_bauds = "57600, 115200, 1000000, 2000000, 3000000, 4000000"
 
-    def _why(self, comm: int) -> str:
-        return {self.sdk.COMM_RX_TIMEOUT: "timeout", self.sdk.COMM_RX_CORRUPT: "corrupt"}.get(comm, "other")
-
-    def _sdk_ping(self, sid: int) -> tuple[int, bool, str]:
-        try:
-            model, comm, _ = self.ph.ping(self.port, sid)
-        except (IndexError, TypeError):  # the SDK indexes into whatever packet carried this ID
-            return 0, False, "corrupt"
-        return model, comm == self.sdk.COMM_SUCCESS, self._why(comm)
+    def _port_class(self, sdk: Any) -> type:
+        return _port_class(sdk)
 
     def _check_model(self, sid: int, model: int, expected: str) -> None:
         want = MODEL_NUMBERS.get(expected.lower().replace("_", "-"))

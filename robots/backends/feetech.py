@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from robots.backends.servo_common import guarded, read_or_wait, RAD_PER_TICK, ServoArm, open_error
+from robots.backends.servo_common import guarded, read_or_wait, RAD_PER_TICK, ServoArm
 from stlie.errors import RobotError
 
 #: register: (address, size, sign bit or None). Kept here so the emulator stays an independent oracle.
@@ -75,31 +75,12 @@ class FeetechRobot(ServoArm):
     velocity_unit = RAD_PER_TICK  #: Present_Velocity is in steps/s
 
     # ------------------------------------------------------------------ SDK plumbing
-    def _sdk_open(self) -> None:
-        self.sdk = sdk = self._import_sdk("scservo_sdk")
-        port = _port_class(sdk)(self.settings.port)
-        port.margin_ms = self.timeout_ms
-        self.ph = sdk.PacketHandler(0)  # 0 = STS, little-endian (a process-wide flag in this SDK)
-        try:
-            opened = port.openPort()
-        except Exception as exc:
-            raise open_error(exc, self.settings.port) from exc
-        if not opened:
-            raise RobotError(f"cannot open {self.settings.port}")
-        self.port = port
-        if not port.setBaudRate(self.settings.baudrate):
-            raise RobotError(f"{self.settings.baudrate} is not a baud rate scservo_sdk supports; use one of "
-                             f"1000000, 500000, 250000, 128000, 115200, 57600, 38400 (backend.baudrate)")
+    sdk_module = "scservo_sdk"
+    packet_protocol = 0  # 0 = STS, little-endian (a process-wide flag in this SDK)
+    supported_bauds = "1000000, 500000, 250000, 128000, 115200, 57600, 38400"
 
-    def _why(self, comm: int) -> str:
-        return {self.sdk.COMM_RX_TIMEOUT: "timeout", self.sdk.COMM_RX_CORRUPT: "corrupt"}.get(comm, "other")
-
-    def _sdk_ping(self, sid: int) -> tuple[int, bool, str]:
-        try:
-            model, comm, _ = self.ph.ping(self.port, sid)
-        except (IndexError, TypeError):  # the SDK indexes into whatever packet carried this ID
-            return 0, False, "corrupt"  # PING, then a READ of the model number
-        return model, comm == self.sdk.COMM_SUCCESS, self._why(comm)
+    def _port_class(self, sdk: Any) -> type:
+        return _port_class(sdk)
 
     def _check_model(self, sid: int, model: int, expected: str) -> None:
         want = MODEL_NUMBERS.get(expected.lower().replace("-", "").replace("_", ""))

@@ -366,9 +366,44 @@ class ServoArm(RobotBase):
     def _read_positions(self) -> np.ndarray:
         return self._sdk_read_state(velocity=False)[0]
 
+    # ------------------------------------------------------------------ SDK plumbing
+    # Both SDKs share this API (PortHandler, PacketHandler, COMM_* codes); a family names its
+    # module, packet-handler argument, port class and the baud rates its SDK accepts.
+    sdk_module: str = ""
+    packet_protocol: float = 0
+    supported_bauds: str = ""
+
+    def _port_class(self, sdk: Any) -> type:
+        raise NotImplementedError
+
+    def _sdk_open(self) -> None:
+        self.sdk = sdk = self._import_sdk(self.sdk_module)
+        port = self._port_class(sdk)(self.settings.port)
+        port.margin_ms = self.timeout_ms
+        self.ph = sdk.PacketHandler(self.packet_protocol)
+        try:
+            opened = port.openPort()
+        except Exception as exc:
+            raise open_error(exc, self.settings.port) from exc
+        if not opened:
+            raise RobotError(f"cannot open {self.settings.port}")
+        self.port = port
+        if not port.setBaudRate(self.settings.baudrate):
+            raise RobotError(f"{self.settings.baudrate} is not a baud rate {self.sdk_module} supports; use one of "
+                             f"{self.supported_bauds} (backend.baudrate)")
+
+    def _why(self, comm: int) -> str:
+        return {self.sdk.COMM_RX_TIMEOUT: "timeout", self.sdk.COMM_RX_CORRUPT: "corrupt"}.get(comm, "other")
+
+    def _sdk_ping(self, sid: int) -> tuple[int, bool, str]:
+        """(model number, answered, why not)."""
+        try:
+            model, comm, _ = self.ph.ping(self.port, sid)
+        except (IndexError, TypeError):  # the SDK indexes into whatever packet carried this ID
+            return 0, False, "corrupt"
+        return model, comm == self.sdk.COMM_SUCCESS, self._why(comm)
+
     # ------------------------------------------------------------------ family hooks
-    def _sdk_open(self) -> None: raise NotImplementedError
-    def _sdk_ping(self, sid: int) -> tuple[int, bool, str]: raise NotImplementedError  # (model, ok, why)
     def _sdk_read_state(self, velocity: bool = True) -> tuple[np.ndarray, np.ndarray | None]: raise NotImplementedError
     def _sdk_sync_write_goal(self, ticks: np.ndarray) -> None: raise NotImplementedError
     def _read_goals(self) -> np.ndarray: raise NotImplementedError
