@@ -117,3 +117,51 @@ def test_loop_ticks_at_its_rate_and_stops():
     stop = threading.Event()
     stop.set()
     assert len(run_loop(lambda now: None, 100.0, None, stop).starts) == 1
+
+
+def test_remote_predictor_matches_the_local_one():
+    from stlie.runtime.predictor_runner import RemotePredictor, forecast
+
+    kp = _arm_motion(np.arange(0, 2.0, 1 / 25.0))
+    local = forecast(make_predictor("constant_velocity"), kp, 6)
+    remote = RemotePredictor("constant_velocity")
+    try:
+        got = remote.forecast(kp, 6)
+    finally:
+        remote.close()
+    assert np.allclose(got[0], local[0]) and np.allclose(got[1], local[1]) and got[2:] == local[2:]
+
+
+def test_live_mode_receives_a_remote_operator_and_drives_the_arm():
+    """`teleop run --listen`: frames from an OperatorLink in another thread, no emulator, no truth."""
+    import socket
+
+    from stlie.link import OperatorLink
+    from stlie.runtime.session import RunOptions, Session
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    session = Session(RunOptions(listen=port, method="constant_velocity", duration=3.0, progress=False, key="k" * 16, compare=False))
+    stop = threading.Event()
+
+    def operator() -> None:
+        with OperatorLink(("127.0.0.1", port), key="k" * 16) as link:
+            t0 = time.monotonic()
+            while not stop.is_set():
+                t = time.monotonic() - t0
+                link.send_frame(_arm_motion(np.array([t]))[0].astype(np.float32))
+                time.sleep(0.02)
+
+    th = threading.Thread(target=operator, daemon=True)
+    th.start()
+    try:
+        summary = session.run()
+    finally:
+        stop.set()
+        th.join(timeout=2)
+    assert summary["link"]["accepted"] > 50
+    comp = summary["compensated"]
+    assert comp["predictions"] > 50 and "ee_rms_mm" not in comp  # no ground truth in live mode
+    states = {row[3].value for row in session.pipelines[0].rows}
+    assert "tracking" in states
