@@ -32,7 +32,7 @@ from stlie.representation import torso_frame
 from stlie.runtime.control_loop import LoopTiming, run_loop
 from stlie.runtime.history import HistoryBuffer
 from stlie.runtime.predictor_runner import PredictorRunner, RemotePredictor
-from stlie.runtime.sources import Recording, load_source
+from stlie.runtime.sources import load_source
 from stlie.features import arm_lie_to_torso_keypoints
 from stlie.runtime.trajectory import geodesic_blend, side_keypoints
 from stlie.skeleton import ARM, arm_keypoints_with_root
