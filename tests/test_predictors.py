@@ -100,3 +100,25 @@ def test_checkpoint_errors_are_clear(tmp_path):
     save_checkpoint(other, {"weights": 1})
     with pytest.raises(CheckpointError, match="not an stlie-teleop model checkpoint"):
         load_checkpoint(other)
+
+
+def test_bundled_checkpoint_loads_by_name_and_refuses_the_wrong_layout(tmp_path):
+    from stlie.models.predictor import load_sthrn
+
+    p = load_sthrn("arm_sthrn")  # no other argument: weights, config, norm, format all inside
+    window = np.tile(p.norm.mean, (p.min_window, 1))
+    out = p.predict(window, 5)
+    assert out.shape == (5, ARM_LIE.dim) and np.all(np.isfinite(out))
+    assert p.info["kind"] == "arm" and "licences" in p.info  # the data description travels with it
+    with pytest.raises(CheckpointError, match="h36m_expmap"):
+        load_sthrn("arm_sthrn", expect_format="h36m_expmap")
+    ck = load_checkpoint("arm_sthrn")
+    ck["format"]["bones"] = ck["format"]["bones"][::-1]
+    bad = tmp_path / "bad_layout.pt"
+    save_checkpoint(bad, {k: v for k, v in ck.items() if k not in ("format_version", "package_version")})
+    with pytest.raises(CheckpointError, match="bones"):
+        load_sthrn(str(bad))
+    with pytest.raises(PoseError, match="horizon"):
+        p.predict(window, p.max_horizon + 1)
+    with pytest.raises(PoseError, match="at least"):
+        p.predict(window[:3], 5)
