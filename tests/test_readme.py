@@ -31,3 +31,17 @@ def test_teleop_version(capsys):
     except SystemExit as exc:
         assert exc.code == 0
     assert __version__ in capsys.readouterr().out
+
+
+def test_cli_errors_name_the_problem_and_exit_2(capsys, tmp_path):
+    from stlie.cli import main
+
+    assert main(["run", "--robot", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown robot 'nope'" in err and "sim" in err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nsteps: [1\n")
+    assert main(["train", str(bad)]) == 2
+    assert "not valid YAML" in capsys.readouterr().err
+    assert main(["run", "--source", str(tmp_path / "missing.npz")]) == 2
+    assert "does not exist" in capsys.readouterr().err
