@@ -69,17 +69,19 @@ def _arm(args, root) -> tuple[str, dict]:
     from stlie.evaluation import arm
     from stlie.evaluation.report import markdown_table
     from stlie.training.config import load_train_config
-    from stlie.training.sequences import build
+    from stlie.training.sequences import validation_by_source
 
     cfg = load_train_config(args.config)
-    motion = build(root, cfg.data, 51)
-    header = ["method"] + [f"{h} ms" for h in arm.HORIZONS_MS]
-    rows, js = [], {"protocol": "arm validation split (CMU held-out takes + assembly task %d), wrist position error (mm)" % cfg.data.assembly_val_task, "results": {}}
-    for p in _methods(args, "arm_lie"):
-        r = arm.evaluate(p, motion.val, cfg.data.rate_hz, observed=getattr(p, "min_window", 25) if p.name == "sthrn" else 25)
-        rows.append([p.name] + r.wrist_mm)
-        js["results"][p.name] = {"wrist_mm": r.wrist_mm, "elbow_mm": r.elbow_mm, "windows": r.windows}
-    return "### Wrist position error (mm) on the held-out arm sequences\n\n" + markdown_table(header, rows), js
+    sources = validation_by_source(root, cfg.data, 51)
+    header = ["source", "method"] + [f"{h} ms" for h in arm.HORIZONS_MS]
+    rows, js = [], {"protocol": "arm validation split, wrist position RMS error (mm), stride 5", "results": {}}
+    preds = _methods(args, "arm_lie")
+    for source, seqs in sources.items():
+        for p in preds:
+            r = arm.evaluate(p, seqs, cfg.data.rate_hz, observed=getattr(p, "min_window", 25) if p.name == "sthrn" else 25, stride=5)
+            rows.append([source, p.name] + r.wrist_rms_mm)
+            js["results"].setdefault(source, {})[p.name] = {"wrist_rms_mm": r.wrist_rms_mm, "wrist_mean_mm": r.wrist_mm, "windows": r.windows}
+    return "### Wrist position RMS error (mm) on the held-out arm sequences\n\n" + markdown_table(header, rows), js
 
 
 def main(args: argparse.Namespace) -> int:

@@ -21,9 +21,10 @@ _WRISTS, _ELBOWS = [2, 5], [1, 4]
 class ArmResult:
     method: str
     horizons_ms: tuple[int, ...]
-    wrist_mm: list[float]
+    wrist_mm: list[float]  #: mean over windows and both wrists
     elbow_mm: list[float]
     windows: int
+    wrist_rms_mm: list[float] | None = None  #: root mean square, what the live summary reports
 
 
 def windows_from(seqs: list[np.ndarray], length: int, stride: int) -> np.ndarray:
@@ -48,4 +49,5 @@ def evaluate(predictor, seqs: list[np.ndarray], rate_hz: float = 25.0, observed:
     return ArmResult(
         getattr(predictor, "name", "?"), tuple(horizons_ms),
         [float(err[:, i][:, _WRISTS].mean()) for i in idx], [float(err[:, i][:, _ELBOWS].mean()) for i in idx], len(wins),
+        [float(np.sqrt((err[:, i][:, _WRISTS] ** 2).mean())) for i in idx],
     )

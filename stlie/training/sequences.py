@@ -145,6 +145,17 @@ def build_arm(root: Path, cfg: DataConfig, min_frames: int) -> MotionSet:
     return MotionSet(ARM_LIE, train_f, val_f, desc)
 
 
+def validation_by_source(root: Path, cfg: DataConfig, min_frames: int) -> dict[str, list[np.ndarray]]:
+    """The arm validation split per source (cmu, assembly, generated), cleaned as in training."""
+    parts = {"cmu": _cmu_arm(root, cfg)[1]}
+    if cfg.assembly:
+        parts["assembly"] = _assembly_arm(root, cfg)[1]
+    if cfg.generated_minutes > 0:
+        parts["generated"] = _generated_arm(cfg)[1]
+    return {name: [p for _, kp in items for p in split_at_jumps(keypoints_to_arm_lie(kp)[0]) if len(p) >= min_frames]
+            for name, items in parts.items()}
+
+
 def build_h36m(root: Path, cfg: DataConfig, min_frames: int) -> MotionSet:
     if any(s.upper() == "S5" for s in cfg.h36m_train + cfg.h36m_val):
         raise ValueError("S5 holds the Human3.6M test windows; it cannot be used for training or validation")
