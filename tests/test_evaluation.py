@@ -67,3 +67,17 @@ def test_zero_velocity_reproduces_the_published_rows(data_root):
             if str(h) in published:
                 # Martinez's numbers (float32 in their code), printed to 2-3 decimals.
                 assert abs(v - published[str(h)]) < 0.01, (action, h, v, published[str(h)])
+
+
+@pytest.mark.data
+def test_eval_command_writes_tables(data_root, tmp_path):
+    from stlie.cli import main
+
+    out = tmp_path / "arm"
+    assert main(["eval", "--protocol", "arm", "--methods", "none,damped_velocity", "--data", str(data_root), "--out", str(out)]) == 0
+    res = json.loads(out.with_suffix(".json").read_text())["results"]
+    assert set(res) >= {"cmu", "assembly"}
+    none = res["cmu"]["none"]["wrist_rms_mm"]
+    assert none == sorted(none)  # holding the pose gets worse with the horizon
+    assert res["cmu"]["damped_velocity"]["wrist_rms_mm"][0] < none[0]
+    assert "| cmu | none |" in out.with_suffix(".md").read_text()
