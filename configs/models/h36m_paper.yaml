@@ -27,5 +27,5 @@ loss: bone_weighted
 val_every: 500
 checkpoint_every: 250
 val_windows: 256
-threads: 1
+threads: 2
 out_dir: runs/h36m_paper
