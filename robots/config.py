@@ -16,7 +16,7 @@ from stlie.errors import ConfigError
 class JointMapEntry:
     """Joint-map retargeting: robot joint = sign * scale * anatomical_angle + offset."""
 
-    source: str  #: anatomical angle name, e.g. "shoulder_pitch" (see robots.retarget_jointmap)
+    source: str  #: anatomical angle name, e.g. "shoulder_flexion" (robots.retarget_jointmap.ANGLE_NAMES), or "none"
     sign: float = 1.0
     scale: float = 1.0
     offset: float = 0.0  #: rad
