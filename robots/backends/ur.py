@@ -87,6 +87,7 @@ class URRobot(RobotBase):
         self._lower = np.asarray(config.lower_limits, dtype=float)
         self._upper = np.asarray(config.upper_limits, dtype=float)
         self.max_step = float(config.safety.max_step)
+        self._in_recheck = False
         self._proc: Any = None
         self._conn: Any = None
         self._fault: str | None = None
@@ -228,6 +229,15 @@ class URRobot(RobotBase):
             self._set_fault(f"RTDE state from {host}:{RTDE_PORT} is stale: the controller timestamp has not "
                             f"advanced for {now - self._ts_changed:.2f} s (connection lost or controller frozen); "
                             f"stopped commanding. Check the network and the controller, then reconnect")
+        if not st["program_running"] and not self._in_recheck:
+            # A safety stop halts the control script; the controller may report the script's end a
+            # few RTDE packets before the safety status. Look again so the message names the cause.
+            self._in_recheck = True
+            try:
+                time.sleep(0.05)
+                st = self._call(("state",))
+            finally:
+                self._in_recheck = False
         mode = st["safety_mode"]
         if mode == 3 or st["safety_bits"] & 0b100:
             self._set_fault(f"UR robot at {host} is in a protective stop; it stopped and no command is sent. "
