@@ -12,9 +12,8 @@ Not modelled: the single-turn wrap of Present_Position, current/PWM control mode
 from __future__ import annotations
 
 import sys
-from typing import Sequence
 
-from sim.control_tables import DXL_HW_ERRORS, get_table
+from sim.control_tables import DXL_HW_ERRORS
 from sim.servo_bus import TICKS_PER_REV, ServoBusEmulator, Servo, cli_parser, decode_value, per_id, serve_cli
 
 HEADER = b"\xff\xff\xfd\x00"
@@ -182,20 +181,8 @@ class DynamixelBus(ServoBusEmulator):
 
     family = "dynamixel"
 
-    @classmethod
-    def create(cls, ids: Sequence[int], model: str = "xl430-w250", *, models: Sequence[str] | None = None,
-               baud: int = 1_000_000, positions: Sequence[float] | None = None, return_delay: int | None = None,
-               **kwargs) -> "DynamixelBus":
-        """A bus with one servo per id (not started; use ``with`` or ``.start()``)."""
-        models = list(models) if models else [model] * len(ids)
-        positions = list(positions) if positions is not None else [2048.0] * len(ids)
-        servos = []
-        for sid, name, pos in zip(ids, models, positions, strict=True):
-            servo = DynamixelServo(sid, get_table(name), position=pos, baud=baud)
-            if return_delay is not None:
-                servo.put("Return_Delay_Time", return_delay)
-            servos.append(servo)
-        return cls(servos, baud=baud, **kwargs)
+    servo_class = DynamixelServo
+    default_model = "xl430-w250"
 
     def _extract_frames(self, buf: bytearray) -> list[bytes]:
         frames = []

@@ -12,9 +12,8 @@ Goals outside the position limits are clamped to them and logged.
 from __future__ import annotations
 
 import sys
-from typing import Sequence
 
-from sim.control_tables import STS_HW_ERRORS, get_table
+from sim.control_tables import STS_HW_ERRORS
 from sim.servo_bus import ServoBusEmulator, Servo, cli_parser, decode_value, per_id, serve_cli
 
 BROADCAST_ID = 0xFE
@@ -124,20 +123,8 @@ class FeetechBus(ServoBusEmulator):
 
     family = "feetech"
 
-    @classmethod
-    def create(cls, ids: Sequence[int], model: str = "sts3215", *, models: Sequence[str] | None = None,
-               baud: int = 1_000_000, positions: Sequence[float] | None = None, return_delay: int | None = None,
-               **kwargs) -> "FeetechBus":
-        """A bus with one servo per id (not started; use ``with`` or ``.start()``)."""
-        models = list(models) if models else [model] * len(ids)
-        positions = list(positions) if positions is not None else [2048.0] * len(ids)
-        servos = []
-        for sid, name, pos in zip(ids, models, positions, strict=True):
-            servo = FeetechServo(sid, get_table(name), position=pos, baud=baud)
-            if return_delay is not None:
-                servo.put("Return_Delay_Time", return_delay)
-            servos.append(servo)
-        return cls(servos, baud=baud, **kwargs)
+    servo_class = FeetechServo
+    default_model = "sts3215"
 
     def _extract_frames(self, buf: bytearray) -> list[bytes]:
         frames = []

@@ -26,7 +26,7 @@ import traceback
 import tty
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
+from typing import Sequence, Callable, Iterable
 
 from sim.control_tables import ControlTable, Reg, baud_index
 
@@ -311,6 +311,25 @@ class ServoBusEmulator:
     """
 
     family = "servo"
+    servo_class: type = Servo  #: the family's servo model
+    default_model = ""  #: control table name used when no model is given
+
+    @classmethod
+    def create(cls, ids: Sequence[int], model: str | None = None, *, models: Sequence[str] | None = None,
+               baud: int = 1_000_000, positions: Sequence[float] | None = None, return_delay: int | None = None,
+               **kwargs):
+        """A bus with one servo per id (not started; use ``with`` or ``.start()``)."""
+        from sim.control_tables import get_table
+
+        models = list(models) if models else [model or cls.default_model] * len(ids)
+        positions = list(positions) if positions is not None else [2048.0] * len(ids)
+        servos = []
+        for sid, name, pos in zip(ids, models, positions, strict=True):
+            servo = cls.servo_class(sid, get_table(name), position=pos, baud=baud)
+            if return_delay is not None:
+                servo.put("Return_Delay_Time", return_delay)
+            servos.append(servo)
+        return cls(servos, baud=baud, **kwargs)
 
     def __init__(self, servos: Iterable[Servo], *, baud: int = 1_000_000, timing: bool = True,
                  usb_latency_s: float = 0.0, wrong_baud: str = "silent", seed: int = 0) -> None:
