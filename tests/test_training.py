@@ -72,8 +72,18 @@ def test_resume_refuses_a_different_config(tmp_path):
 
     motion = _synthetic_motion()
     Trainer(_tiny(tmp_path), tmp_path, motion=motion, progress=False).fit(max_steps=3)
-    with pytest.raises(ConfigError, match="different config"):
+    with pytest.raises(ConfigError, match=r"different config \(differs in: lr\)"):
         Trainer(_tiny(tmp_path, lr=0.5), tmp_path, motion=motion, progress=False)
+
+
+def test_resume_accepts_a_different_thread_count(tmp_path):
+    motion, threads = _synthetic_motion(), torch.get_num_threads()
+    try:
+        Trainer(_tiny(tmp_path, threads=1), tmp_path, motion=motion, progress=False).fit(max_steps=3)
+        resumed = Trainer(_tiny(tmp_path, threads=2, checkpoint_every=5), tmp_path, motion=motion, progress=False)
+    finally:
+        torch.set_num_threads(threads)
+    assert resumed.step == 3
 
 
 def test_mirror_swaps_sides_and_reflects():

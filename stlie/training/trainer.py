@@ -75,6 +75,14 @@ def build_model_config(cfg: TrainConfig, input_dim: int, layout) -> STHRNConfig:
     )  # fmt: skip
 
 
+#: Settings that change how fast a run goes, never what it learns: a resumed run may differ in these.
+RUNTIME_KEYS = ("threads", "checkpoint_every")
+
+
+def _learning_keys(config: dict) -> dict:
+    return {k: v for k, v in config.items() if k not in RUNTIME_KEYS}
+
+
 class Trainer:
     def __init__(self, cfg: TrainConfig, data_root: Path, motion: MotionSet | None = None, progress: bool = True):
         self.cfg = cfg
@@ -121,8 +129,11 @@ class Trainer:
         if not last.is_file():
             return
         state = torch.load(last, map_location="cpu", weights_only=False)
-        if state.get("config") != self.cfg.to_dict():
-            raise ConfigError(f"{last} was written by a different config; use another out_dir or delete it to start over")
+        saved, now = _learning_keys(state.get("config") or {}), _learning_keys(self.cfg.to_dict())
+        if saved != now:
+            changed = sorted(k for k in saved.keys() | now.keys() if saved.get(k) != now.get(k))
+            raise ConfigError(f"{last} was written by a different config (differs in: {', '.join(changed)}); "
+                              "use another out_dir or delete it to start over")
         self.model.load_state_dict(state["model_state"])
         self.opt.load_state_dict(state["optimizer"])
         self.step, self.best_val, self.history = state["step"], state["best_val"], state["history"]
