@@ -199,12 +199,13 @@ def test_shifted_operator_clock_and_a_clock_jump(step):
         pump = Pump(op)
         try:
             assert wait_until(lambda: robot.stats()["pongs"] >= 12, 1.5)
-            assert robot.offset() == pytest.approx(1000.0, abs=0.005)  # 3 ms jitter each way
+            assert wait_until(lambda: abs(robot.offset() - 1000.0) < 0.005, 1.0) is not None, robot.offset()  # 3 ms jitter each way
             assert robot.latency() == pytest.approx(0.03, abs=0.005)
             shift[0] += step  # the operator's clock steps 4 s (back: frames look too old until the reset)
             took = wait_until(lambda: robot.stats()["clock_jumps"] == 1, 1.5)
             assert took is not None
-            assert robot.offset() == pytest.approx(1000.0 + step, abs=0.005)
+            # the min-RTT window restarts at the jump, so its first samples may carry a CPU stall: allow it to settle
+            assert wait_until(lambda: abs(robot.offset() - (1000.0 + step)) < 0.005, 1.0) is not None, robot.offset()
             assert wait_until(lambda: abs(robot.latency() - 0.03) < 0.005, 1.0) is not None, robot.latency()
             n = robot.stats()["accepted"]
             assert wait_until(lambda: robot.stats()["accepted"] > n + 10, 1.0)  # frames keep flowing
