@@ -38,15 +38,20 @@ def test_every_parameter_receives_gradient():
 
 
 def test_limb_lstms_read_the_spine_output():
+    """The official code feeds the arms from the first layer; here limbs read the spine.
+
+    With that wiring, changing the spine LSTM would leave the limbs' first predicted frame
+    untouched (the spine only reaches them through later frames).
+    """
     torch.manual_seed(0)
     model = STHRN(_cfg()).eval()
-    seen: dict[str, list] = {"spine": [], "arm": []}
-    model.decoder.spine.register_forward_hook(lambda m, i, o: seen["spine"].append(o[0].detach()))
-    model.decoder.limbs["arm"].register_forward_hook(lambda m, i, o: seen["arm"].append(i[0].detach()))
-    model(torch.randn(2, 9, 18), 3)
-    assert len(seen["arm"]) == 3  # left and right arm share one cell, batched in one call
-    for spine_out, arm_in in zip(seen["spine"], seen["arm"]):
-        assert torch.equal(arm_in, spine_out.repeat(2, 1))
+    x = torch.randn(2, 9, 18)
+    limb_dims = [d for n, idx in model.cfg.layout.chains.items() if n != model.cfg.layout.spine for d in idx]
+    with torch.no_grad():
+        before = model(x, 1)[:, 0, limb_dims]
+        model.decoder.spine.weight_ih.add_(0.5 * torch.randn_like(model.decoder.spine.weight_ih))
+        after = model(x, 1)[:, 0, limb_dims]
+    assert (after - before).abs().max() > 1e-4
 
 
 def test_hidden_and_cell_states_carry_across_recurrent_steps():
@@ -90,3 +95,55 @@ def test_bad_input_shapes_raise():
 def test_config_round_trips_through_a_dict():
     cfg = _cfg(per_frame_weights=True)
     assert STHRNConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def _literal_encoder(enc, x: torch.Tensor):
+    """Eq. 7-13 written out unit by unit from the concatenated sources, as the paper states them.
+
+    The model computes the same thing with the neighbours' products shifted instead of the
+    neighbours themselves; this slow form checks that the shifts and the per-frame weight
+    bookkeeping are right.
+    """
+    cfg = enc.cfg
+    B, T, _ = x.shape
+    J, H = cfg.bones, cfg.hidden_per_bone
+    pad = torch.nn.functional.pad
+    p = x.view(B, T, J, 3)
+    h = enc.embed(x).view(B, T, J, H)
+    c = h
+    g_t, cg_t, g_s, cg_s = h.mean(1), c.mean(1), h.mean(2), c.mean(2)
+    W, b = enc.gates.weight, enc.gates.bias
+    for _ in range(cfg.recurrent_steps):
+        prev, nxt, up = pad(h, (0, 0, 0, 0, 1, 0))[:, :-1], pad(h, (0, 0, 0, 0, 0, 1))[:, 1:], pad(h, (0, 0, 1, 0))[:, :, :-1]
+        src = torch.cat([p, prev, h, nxt, up, g_t[:, None].expand(B, T, J, H), g_s[:, :, None].expand(B, T, J, H)], -1)
+        a = torch.stack([src[:, t] @ (W[t] if cfg.per_frame_weights else W) + (b[t] if cfg.per_frame_weights else b) for t in range(T)], 1)
+        a = a.view(B, T, J, 9, H)
+        gate = torch.softmax(a[..., :7, :], -2) if cfg.normalise_gates else torch.sigmoid(a[..., :7, :])
+        i, f = gate[..., 0, :], gate[..., 1:, :]
+        cells = [pad(c, (0, 0, 0, 0, 1, 0))[:, :-1], c, pad(c, (0, 0, 0, 0, 0, 1))[:, 1:], pad(c, (0, 0, 1, 0))[:, :, :-1],
+                 cg_t[:, None].expand(B, T, J, H), cg_s[:, :, None].expand(B, T, J, H)]
+        c_new = sum(f[..., k, :] * cells[k] for k in range(6)) + i * torch.tanh(a[..., 8, :])
+        h_new = torch.sigmoid(a[..., 7, :]) * torch.tanh(c_new)
+        f_t = enc.gt_unit(torch.cat([h, g_t[:, None].expand(B, T, J, H)], -1))
+        fg, og = enc.gt_glob(torch.cat([h.mean(1), g_t], -1)).chunk(2, -1)
+        cg_t = enc._aggregate(f_t, c_new, fg, cg_t, axis=1)
+        g_t_new = torch.sigmoid(og) * torch.tanh(cg_t)
+        f_s = enc.gs_unit(torch.cat([h, g_s[:, :, None].expand(B, T, J, H)], -1))
+        fg, og = enc.gs_glob(torch.cat([h.mean(2), g_s], -1)).chunk(2, -1)
+        cg_s = enc._aggregate(f_s, c_new, fg, cg_s, axis=2)
+        g_s = torch.sigmoid(og) * torch.tanh(cg_s)
+        g_t, h, c = g_t_new, h_new, c_new
+    return h, c, g_t
+
+
+@pytest.mark.parametrize("per_frame", [False, True])
+@pytest.mark.parametrize("normalise", [True, False])
+def test_encoder_matches_the_equations_written_out(per_frame, normalise):
+    torch.manual_seed(1)
+    enc = STHRN(_cfg(per_frame_weights=per_frame, normalise_gates=normalise)).double().eval().encoder
+    with torch.no_grad():
+        for prm in enc.parameters():  # per-frame weights that differ from frame to frame
+            prm.add_(0.2 * torch.randn_like(prm))
+        x = torch.randn(2, 8, 18, dtype=torch.double)
+        for got, want in zip(enc(x), _literal_encoder(enc, x)):
+            assert torch.allclose(got, want, atol=1e-10), (got - want).abs().max()

@@ -113,6 +113,14 @@ class _FrameLinear(nn.Module):
         return y.view(T, B, K, -1).permute(1, 0, 2, 3)
 
 
+def _frame_matmul(x: torch.Tensor, w: torch.Tensor, framed: bool) -> torch.Tensor:
+    """x [B, T, ..., in] @ w: w is [in, out], or [T, in, out] with one matrix per frame."""
+    if not framed:
+        return x @ w
+    y = x.transpose(0, 1) @ (w.view(w.shape[0], *([1] * (x.dim() - 3)), *w.shape[1:]))
+    return y.transpose(0, 1)
+
+
 class STHRNEncoder(nn.Module):
     def __init__(self, cfg: STHRNConfig):
         super().__init__()
@@ -131,51 +139,79 @@ class STHRNEncoder(nn.Module):
         self.gs_glob = nn.Linear(2 * H, 2 * H)
         self.drop = nn.Dropout(cfg.dropout)
 
+    def _step_weights(self, T: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The gate weights regrouped for one step: (input part, h part, g_t part, g_s part).
+
+        The gates read [p; h_{t-1}; h_t; h_{t+1}; h_{t,j-1}; g_t; g_s] through one matrix. Rather
+        than shift and concatenate h three ways at every step, each step multiplies h once by
+        [W_prev | W_self | W_next | W_up | unit gates of both global states] and shifts the
+        products. With per-frame weights the neighbours' blocks are taken from the frame whose
+        pre-activation they feed (h_{t-1} meets W_prev[t]), so they are rolled by one frame.
+        """
+        H = self.cfg.hidden_per_bone
+        n = len(_GATES) * H
+        w = self.gates.weight
+        w_p, w_prev, w_self, w_next, w_up, w_gt, w_gs = w.split([3, H, H, H, H, H, H], dim=-2)
+        units = torch.cat([self.gt_unit.weight[:, :H].T, self.gs_unit.weight[:, :H].T], -1)  # [H, 2H]
+        if self.gates.frames:
+            zero = w_prev.new_zeros(1, H, n)
+            w_prev = torch.cat([w_prev[1:], zero])  # frame t' carries W_prev[t'+1]
+            w_next = torch.cat([zero, w_next[:-1]])  # frame t' carries W_next[t'-1]
+            units = units.expand(T, H, 2 * H)
+        return w_p, torch.cat([w_prev, w_self, w_next, w_up, units], -1), w_gt, w_gs
+
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """x: [B, T, D] -> (h [B, T, J, H], c [B, T, J, H], global temporal state [B, J, H])."""
         B, T, D = x.shape
         J, H = self.cfg.bones, self.cfg.hidden_per_bone
+        n = len(_GATES) * H
         if self.cfg.per_frame_weights and T != self.cfg.window:
             raise PoseError(f"this ST-HRN uses per-frame weights for exactly {self.cfg.window} frames, got {T}")
+        framed = bool(self.gates.frames)
+        drop = self.training and self.cfg.dropout > 0
+        w_p, w_h, w_gt, w_gs = self._step_weights(T)
+        # The input's share of the gates is the same at every step.
         p = x.view(B, T, J, 3)
+        a_in = _frame_matmul(p, w_p, framed) + (self.gates.bias[:, None] if framed else self.gates.bias)
         h = self.embed(x).view(B, T, J, H)
-        c = h.clone()
+        c = h
         # Paper: g_t (per bone) averages over frames, g_s (per frame) over bones.
         g_t, cg_t = h.mean(1), c.mean(1)  # [B, J, H]
         g_s, cg_s = h.mean(2), c.mean(2)  # [B, T, H]
         for _ in range(self.cfg.recurrent_steps):
-            h_prev = torch.nn.functional.pad(h, (0, 0, 0, 0, 1, 0))[:, :-1]  # h_{t-1}, zero at t = 0
-            h_next = torch.nn.functional.pad(h, (0, 0, 0, 0, 0, 1))[:, 1:]
-            h_up = torch.nn.functional.pad(h, (0, 0, 1, 0))[:, :, :-1]  # h_{t,j-1}, zero for j = 0
-            c_prev = torch.nn.functional.pad(c, (0, 0, 0, 0, 1, 0))[:, :-1]
-            c_next = torch.nn.functional.pad(c, (0, 0, 0, 0, 0, 1))[:, 1:]
-            c_up = torch.nn.functional.pad(c, (0, 0, 1, 0))[:, :, :-1]
-            gt_b = g_t[:, None].expand(B, T, J, H)
-            gs_b = g_s[:, :, None].expand(B, T, J, H)
-            a = self.gates(torch.cat([p, h_prev, h, h_next, h_up, gt_b, gs_b], -1))
+            hw = _frame_matmul(h, w_h, framed)  # [B, T, J, 4n + 2H]
+            a = a_in + hw[..., n : 2 * n]
+            if framed:  # g_t[j] meets frame t's weights; g_s[t] its own frame's
+                a = a + torch.einsum("bjh,thn->btjn", g_t, w_gt) + torch.einsum("bth,thn->btn", g_s, w_gs)[:, :, None]
+            else:
+                a = a + (g_t @ w_gt)[:, None] + (g_s @ w_gs)[:, :, None]
+            a[:, 1:] += hw[:, :-1, :, :n]  # h_{t-1}
+            a[:, :-1] += hw[:, 1:, :, 2 * n : 3 * n]  # h_{t+1}
+            a[:, :, 1:] += hw[:, :, :-1, 3 * n : 4 * n]  # h_{t,j-1}
             a = a.view(B, T, J, len(_GATES), H)
+            cp = torch.nn.functional.pad(c, (0, 0, 1, 0, 1, 1))  # zero outside the window and above bone 0
+            cells = torch.stack([
+                cp[:, :-2, 1:], c, cp[:, 2:, 1:], cp[:, 1:-1, :-1],
+                cg_t[:, None].expand(B, T, J, H), cg_s[:, :, None].expand(B, T, J, H),
+            ], -2)  # fmt: skip  # the cells the six forget gates keep: t-1, t, t+1, j-1, g_t, g_s
             if self.cfg.normalise_gates:
                 mix = torch.softmax(a[..., :7, :], dim=-2)
-                i, f_lt, f_ft, f_rt, f_s, f_gt, f_gs = mix.unbind(-2)
             else:
-                i, f_lt, f_ft, f_rt, f_s, f_gt, f_gs = torch.sigmoid(a[..., :7, :]).unbind(-2)
-            o = torch.sigmoid(a[..., 7, :])
-            cand = torch.tanh(a[..., 8, :])
-            c_new = (
-                f_lt * c_prev + f_ft * c + f_rt * c_next + f_s * c_up
-                + f_gt * cg_t[:, None] + f_gs * cg_s[:, :, None] + i * cand
-            )  # fmt: skip
-            h_new = o * torch.tanh(c_new)
-            h_new, c_new = self.drop(h_new), self.drop(c_new)
-            # Global temporal state (per bone, over frames), driven by the previous step's h.
-            f_unit = self.gt_unit(torch.cat([h, gt_b], -1))  # [B, T, J, H], logits
+                mix = torch.sigmoid(a[..., :7, :])
+            c_new = (mix[..., 1:, :] * cells).sum(-2) + mix[..., 0, :] * torch.tanh(a[..., 8, :])
+            h_new = torch.sigmoid(a[..., 7, :]) * torch.tanh(c_new)
+            if drop:
+                h_new, c_new = self.drop(h_new), self.drop(c_new)
+            # Global states, driven by the previous step's h: per-unit forget logits from (h, g).
+            f_t = hw[..., 4 * n : 4 * n + H] + (g_t @ self.gt_unit.weight[:, H:].T + self.gt_unit.bias)[:, None]
+            f_s = hw[..., 4 * n + H :] + (g_s @ self.gs_unit.weight[:, H:].T + self.gs_unit.bias)[:, :, None]
+            # Global temporal state (per bone, over frames).
             f_g, o_g = self.gt_glob(torch.cat([h.mean(1), g_t], -1)).chunk(2, -1)
-            cg_t = self._aggregate(f_unit, c_new, f_g, cg_t, axis=1)
+            cg_t = self._aggregate(f_t, c_new, f_g, cg_t, axis=1)
             g_t_new = torch.sigmoid(o_g) * torch.tanh(cg_t)
             # Global spatial state (per frame, over bones).
-            f_unit = self.gs_unit(torch.cat([h, gs_b], -1))
             f_g, o_g = self.gs_glob(torch.cat([h.mean(2), g_s], -1)).chunk(2, -1)
-            cg_s = self._aggregate(f_unit, c_new, f_g, cg_s, axis=2)
+            cg_s = self._aggregate(f_s, c_new, f_g, cg_s, axis=2)
             g_s = torch.sigmoid(o_g) * torch.tanh(cg_s)
             g_t = g_t_new
             h, c = h_new, c_new
@@ -226,8 +262,13 @@ class StructuredDecoder(nn.Module):
         for head in self.heads.values():  # start as "hold the last pose"
             nn.init.uniform_(head.weight, -0.01, 0.01)
             nn.init.zeros_(head.bias)
-        # Heads are evaluated in this order and scattered back to input dims with one gather.
-        self.order = [layout.spine] + self.limb_names
+        # Limbs that share a cell run as one batched call.
+        self.groups: dict[str, list[str]] = {}
+        for n in self.limb_names:
+            self.groups.setdefault(self.limb_cell_of[n], []).append(n)
+        # Every head reads [spine output, limb outputs in group order]; their outputs are
+        # scattered back to the input dims. Both are folded into one matrix per forward pass.
+        self.order = [layout.spine] + [n for names in self.groups.values() for n in names]
         flat = [d for n in self.order for d in layout.chains[n]]
         if sorted(flat) != sorted(set(flat)):
             raise ValueError("chains must not share input dimensions")
@@ -237,10 +278,16 @@ class StructuredDecoder(nn.Module):
         moving = torch.zeros(cfg.input_dim)
         moving[torch.tensor(flat)] = 1.0
         self.register_buffer("moving", moving, persistent=False)
-        # Limbs that share a cell run as one batched call.
-        self.groups: dict[str, list[str]] = {}
-        for n in self.limb_names:
-            self.groups.setdefault(self.limb_cell_of[n], []).append(n)
+
+    def _head_matrix(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """[(1 + limbs) * hd, D] block matrix and [D] bias: all heads, scattered to input dims."""
+        k = len(self.order)  # block i: rows i*hd..(i+1)*hd (pad + cat rather than block_diag, which ONNX lacks)
+        w = torch.cat([torch.nn.functional.pad(self.heads[n].weight.T, (0, 0, i * self.hd, (k - 1 - i) * self.hd))
+                       for i, n in enumerate(self.order)], 1)
+        b = torch.cat([self.heads[n].bias for n in self.order])
+        w = torch.cat([w, w.new_zeros(w.shape[0], 1)], 1)[:, self.gather_idx]
+        b = torch.cat([b, b.new_zeros(1)])[self.gather_idx]
+        return w, b
 
     def forward(self, seed: torch.Tensor, h: torch.Tensor, c: torch.Tensor, g_t: torch.Tensor, horizon: int,
                 previous: torch.Tensor | None = None) -> torch.Tensor:
@@ -254,30 +301,34 @@ class StructuredDecoder(nn.Module):
             h0 = self.bridge_h(hf.mean(1))
             c0 = self.bridge_c(cf.mean(1))
             hs = self.bridge_h(torch.cat([g_t.flatten(1)[:, None], hf], 1).mean(1))
-        state_first = (h0, c0)
-        state_spine = (hs, c0)
-        state_group = {k: (seed.new_zeros(B * len(v), self.hd),) * 2 for k, v in self.groups.items()}
-        zero = seed.new_zeros(B, 1)
-        x = seed
-        x_prev = previous if previous is not None else seed
         if previous is None and self.damping_logit is not None:
             raise PoseError("the velocity residual needs the frame before the seed")
+        first, spine = self.first, self.spine
+        state_first = (h0, c0)
+        state_spine = (hs, c0)
+        groups = [(self.limbs[k], len(v)) for k, v in self.groups.items()]
+        state_group = [(seed.new_zeros(B * n, self.hd),) * 2 for _, n in groups]
+        w_head, b_head = self._head_matrix()
+        damping = self.moving * torch.sigmoid(self.damping_logit) if self.damping_logit is not None else None
+        x = seed
+        x_prev = previous if previous is not None else seed
         outs = []
         for _ in range(horizon):
-            inp = torch.cat([x, x - x_prev], 1) if self.cfg.decoder_velocity else x
-            state_first = self.first(inp, state_first)
-            state_spine = self.spine(state_first[0], state_spine)
+            v = x - x_prev
+            inp = torch.cat([x, v], 1) if self.cfg.decoder_velocity else x
+            state_first = torch.lstm_cell(inp, state_first, first.weight_ih, first.weight_hh, first.bias_ih, first.bias_hh)
+            state_spine = torch.lstm_cell(state_first[0], state_spine, spine.weight_ih, spine.weight_hh, spine.bias_ih, spine.bias_hh)
             s_out = state_spine[0]
-            pieces = {self.order[0]: self.heads[self.order[0]](s_out)}
-            for key, names in self.groups.items():
-                inp = s_out.repeat(len(names), 1)
-                state_group[key] = self.limbs[key](inp, state_group[key])
-                for k, n in enumerate(names):
-                    pieces[n] = self.heads[n](state_group[key][0][k * B : (k + 1) * B])
-            delta = torch.cat([pieces[n] for n in self.order] + [zero], 1)[:, self.gather_idx]
-            if self.damping_logit is not None:
+            feats = [s_out]
+            for k, (cell, n) in enumerate(groups):
+                inp = s_out if n == 1 else s_out.repeat(n, 1)
+                state_group[k] = torch.lstm_cell(inp, state_group[k], cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh)
+                out = state_group[k][0]  # [n * B, hd], limb-major
+                feats.append(out if n == 1 else out.view(n, B, self.hd).transpose(0, 1).reshape(B, n * self.hd))
+            delta = torch.addmm(b_head, torch.cat(feats, 1), w_head)
+            if damping is not None:
                 # Only the predicted dims move; the constant ones stay where they are.
-                delta = delta + self.moving * torch.sigmoid(self.damping_logit) * (x - x_prev)
+                delta = delta + damping * v
             x_prev, x = x, x + delta
             outs.append(x)
         return torch.stack(outs, 1)
