@@ -98,11 +98,11 @@ def test_config_round_trips_through_a_dict():
 
 
 def _literal_encoder(enc, x: torch.Tensor):
-    """Eq. 7-13 written out unit by unit from the concatenated sources, as the paper states them.
+    """Eq. 7-13 written out frame by frame, one gate matrix per frame, as the paper states them.
 
-    The model computes the same thing with the neighbours' products shifted instead of the
-    neighbours themselves; this slow form checks that the shifts and the per-frame weight
-    bookkeeping are right.
+    The model fuses the frames into one batched product and the seven cell contributions into
+    one expression; this slow form checks the neighbour shifts, the source order of the fused
+    projection and the per-frame weight bookkeeping against the equations.
     """
     cfg = enc.cfg
     B, T, _ = x.shape

@@ -113,14 +113,6 @@ class _FrameLinear(nn.Module):
         return y.view(T, B, K, -1).permute(1, 0, 2, 3)
 
 
-def _frame_matmul(x: torch.Tensor, w: torch.Tensor, framed: bool) -> torch.Tensor:
-    """x [B, T, ..., in] @ w: w is [in, out], or [T, in, out] with one matrix per frame."""
-    if not framed:
-        return x @ w
-    y = x.transpose(0, 1) @ (w.view(w.shape[0], *([1] * (x.dim() - 3)), *w.shape[1:]))
-    return y.transpose(0, 1)
-
-
 class STHRNEncoder(nn.Module):
     def __init__(self, cfg: STHRNConfig):
         super().__init__()
@@ -139,79 +131,51 @@ class STHRNEncoder(nn.Module):
         self.gs_glob = nn.Linear(2 * H, 2 * H)
         self.drop = nn.Dropout(cfg.dropout)
 
-    def _step_weights(self, T: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The gate weights regrouped for one step: (input part, h part, g_t part, g_s part).
-
-        The gates read [p; h_{t-1}; h_t; h_{t+1}; h_{t,j-1}; g_t; g_s] through one matrix. Rather
-        than shift and concatenate h three ways at every step, each step multiplies h once by
-        [W_prev | W_self | W_next | W_up | unit gates of both global states] and shifts the
-        products. With per-frame weights the neighbours' blocks are taken from the frame whose
-        pre-activation they feed (h_{t-1} meets W_prev[t]), so they are rolled by one frame.
-        """
-        H = self.cfg.hidden_per_bone
-        n = len(_GATES) * H
-        w = self.gates.weight
-        w_p, w_prev, w_self, w_next, w_up, w_gt, w_gs = w.split([3, H, H, H, H, H, H], dim=-2)
-        units = torch.cat([self.gt_unit.weight[:, :H].T, self.gs_unit.weight[:, :H].T], -1)  # [H, 2H]
-        if self.gates.frames:
-            zero = w_prev.new_zeros(1, H, n)
-            w_prev = torch.cat([w_prev[1:], zero])  # frame t' carries W_prev[t'+1]
-            w_next = torch.cat([zero, w_next[:-1]])  # frame t' carries W_next[t'-1]
-            units = units.expand(T, H, 2 * H)
-        return w_p, torch.cat([w_prev, w_self, w_next, w_up, units], -1), w_gt, w_gs
-
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """x: [B, T, D] -> (h [B, T, J, H], c [B, T, J, H], global temporal state [B, J, H])."""
         B, T, D = x.shape
         J, H = self.cfg.bones, self.cfg.hidden_per_bone
-        n = len(_GATES) * H
         if self.cfg.per_frame_weights and T != self.cfg.window:
             raise PoseError(f"this ST-HRN uses per-frame weights for exactly {self.cfg.window} frames, got {T}")
-        framed = bool(self.gates.frames)
-        drop = self.training and self.cfg.dropout > 0
-        w_p, w_h, w_gt, w_gs = self._step_weights(T)
-        # The input's share of the gates is the same at every step.
         p = x.view(B, T, J, 3)
-        a_in = _frame_matmul(p, w_p, framed) + (self.gates.bias[:, None] if framed else self.gates.bias)
         h = self.embed(x).view(B, T, J, H)
-        c = h
+        c = h.clone()
         # Paper: g_t (per bone) averages over frames, g_s (per frame) over bones.
         g_t, cg_t = h.mean(1), c.mean(1)  # [B, J, H]
         g_s, cg_s = h.mean(2), c.mean(2)  # [B, T, H]
         for _ in range(self.cfg.recurrent_steps):
-            hw = _frame_matmul(h, w_h, framed)  # [B, T, J, 4n + 2H]
-            a = a_in + hw[..., n : 2 * n]
-            if framed:  # g_t[j] meets frame t's weights; g_s[t] its own frame's
-                a = a + torch.einsum("bjh,thn->btjn", g_t, w_gt) + torch.einsum("bth,thn->btn", g_s, w_gs)[:, :, None]
-            else:
-                a = a + (g_t @ w_gt)[:, None] + (g_s @ w_gs)[:, :, None]
-            a[:, 1:] += hw[:, :-1, :, :n]  # h_{t-1}
-            a[:, :-1] += hw[:, 1:, :, 2 * n : 3 * n]  # h_{t+1}
-            a[:, :, 1:] += hw[:, :, :-1, 3 * n : 4 * n]  # h_{t,j-1}
+            h_prev = torch.nn.functional.pad(h, (0, 0, 0, 0, 1, 0))[:, :-1]  # h_{t-1}, zero at t = 0
+            h_next = torch.nn.functional.pad(h, (0, 0, 0, 0, 0, 1))[:, 1:]
+            h_up = torch.nn.functional.pad(h, (0, 0, 1, 0))[:, :, :-1]  # h_{t,j-1}, zero for j = 0
+            c_prev = torch.nn.functional.pad(c, (0, 0, 0, 0, 1, 0))[:, :-1]
+            c_next = torch.nn.functional.pad(c, (0, 0, 0, 0, 0, 1))[:, 1:]
+            c_up = torch.nn.functional.pad(c, (0, 0, 1, 0))[:, :, :-1]
+            gt_b = g_t[:, None].expand(B, T, J, H)
+            gs_b = g_s[:, :, None].expand(B, T, J, H)
+            a = self.gates(torch.cat([p, h_prev, h, h_next, h_up, gt_b, gs_b], -1))
             a = a.view(B, T, J, len(_GATES), H)
-            cp = torch.nn.functional.pad(c, (0, 0, 1, 0, 1, 1))  # zero outside the window and above bone 0
-            cells = torch.stack([
-                cp[:, :-2, 1:], c, cp[:, 2:, 1:], cp[:, 1:-1, :-1],
-                cg_t[:, None].expand(B, T, J, H), cg_s[:, :, None].expand(B, T, J, H),
-            ], -2)  # fmt: skip  # the cells the six forget gates keep: t-1, t, t+1, j-1, g_t, g_s
             if self.cfg.normalise_gates:
                 mix = torch.softmax(a[..., :7, :], dim=-2)
+                i, f_lt, f_ft, f_rt, f_s, f_gt, f_gs = mix.unbind(-2)
             else:
-                mix = torch.sigmoid(a[..., :7, :])
-            c_new = (mix[..., 1:, :] * cells).sum(-2) + mix[..., 0, :] * torch.tanh(a[..., 8, :])
-            h_new = torch.sigmoid(a[..., 7, :]) * torch.tanh(c_new)
-            if drop:
-                h_new, c_new = self.drop(h_new), self.drop(c_new)
-            # Global states, driven by the previous step's h: per-unit forget logits from (h, g).
-            f_t = hw[..., 4 * n : 4 * n + H] + (g_t @ self.gt_unit.weight[:, H:].T + self.gt_unit.bias)[:, None]
-            f_s = hw[..., 4 * n + H :] + (g_s @ self.gs_unit.weight[:, H:].T + self.gs_unit.bias)[:, :, None]
-            # Global temporal state (per bone, over frames).
+                i, f_lt, f_ft, f_rt, f_s, f_gt, f_gs = torch.sigmoid(a[..., :7, :]).unbind(-2)
+            o = torch.sigmoid(a[..., 7, :])
+            cand = torch.tanh(a[..., 8, :])
+            c_new = (
+                f_lt * c_prev + f_ft * c + f_rt * c_next + f_s * c_up
+                + f_gt * cg_t[:, None] + f_gs * cg_s[:, :, None] + i * cand
+            )  # fmt: skip
+            h_new = o * torch.tanh(c_new)
+            h_new, c_new = self.drop(h_new), self.drop(c_new)
+            # Global temporal state (per bone, over frames), driven by the previous step's h.
+            f_unit = self.gt_unit(torch.cat([h, gt_b], -1))  # [B, T, J, H], logits
             f_g, o_g = self.gt_glob(torch.cat([h.mean(1), g_t], -1)).chunk(2, -1)
-            cg_t = self._aggregate(f_t, c_new, f_g, cg_t, axis=1)
+            cg_t = self._aggregate(f_unit, c_new, f_g, cg_t, axis=1)
             g_t_new = torch.sigmoid(o_g) * torch.tanh(cg_t)
             # Global spatial state (per frame, over bones).
+            f_unit = self.gs_unit(torch.cat([h, gs_b], -1))
             f_g, o_g = self.gs_glob(torch.cat([h.mean(2), g_s], -1)).chunk(2, -1)
-            cg_s = self._aggregate(f_s, c_new, f_g, cg_s, axis=2)
+            cg_s = self._aggregate(f_unit, c_new, f_g, cg_s, axis=2)
             g_s = torch.sigmoid(o_g) * torch.tanh(cg_s)
             g_t = g_t_new
             h, c = h_new, c_new
