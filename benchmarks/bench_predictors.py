@@ -4,7 +4,9 @@
 
 Latency is measured at the runtime's window (the model's 25 frames) for the horizons the
 runtime asks for: 8 frames (200 ms latency + lead + margin) and 28 frames (1000 ms).
-Run it on an otherwise idle machine: p99 measures the scheduler as much as the model.
+Run it on an otherwise idle machine: p99 measures the scheduler as much as the model, so a
+"fixed CPU work" row beside each ST-HRN row times plain matrix products of the same median
+length with the same harness: its p99 is what the machine adds to any call that long.
 """
 
 from __future__ import annotations
@@ -30,10 +32,37 @@ def _latency(fn, n: int) -> tuple[float, float]:
     return float(np.percentile(ts, 50) * 1e3), float(np.percentile(ts, 99) * 1e3)
 
 
+def _fixed_work(ms: float):
+    """A call doing a fixed amount of plain CPU work whose median takes ``ms``: the VM's own tail.
+
+    Timed with the same harness as the models, its p99 shows what the scheduler adds to any
+    call of that length (this VM loses ~10% of wall time in 1-25 ms gaps), so the model's p99
+    can be read against it.
+    """
+    a = np.random.default_rng(1).normal(size=(64, 64))
+    work = lambda k: [a @ a for _ in range(k)]  # noqa: E731
+    k = 16
+    while True:
+        t = time.perf_counter()
+        work(k)
+        took = (time.perf_counter() - t) * 1e3
+        if took >= ms / 4:
+            break
+        k *= 2
+    for _ in range(3):  # refine on the median of short runs
+        ts = []
+        for _ in range(21):
+            t = time.perf_counter()
+            work(k)
+            ts.append(time.perf_counter() - t)
+        k = max(1, round(k * ms / (np.median(ts) * 1e3)))
+    return lambda: work(k)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", default="arm_sthrn")
-    ap.add_argument("--n", type=int, default=500, help="timed calls per case")
+    ap.add_argument("--n", type=int, default=2000, help="timed calls per case")
     ap.add_argument("--train-steps", type=int, default=20)
     ap.add_argument("--out", default="runs/bench/predictors.json")
     args = ap.parse_args()
@@ -51,6 +80,10 @@ def main() -> None:
         for horizon in (8, 28):
             p50, p99 = _latency(lambda: p.predict(obs, horizon), args.n)
             rows.append({"method": method, "window": window, "horizon": horizon, "p50_ms": p50, "p99_ms": p99, "parameters": params})
+            if method == "sthrn":
+                f50, f99 = _latency(_fixed_work(p50), args.n)
+                rows.append({"method": "fixed CPU work", "window": window, "horizon": horizon, "p50_ms": f50, "p99_ms": f99, "parameters": 0,
+                             "note": "plain matrix products sized to ST-HRN's p50: the scheduler's share of p99"})
     # Training throughput of the shipped architecture on random windows (forward + backward + Adam).
     model = sthrn.model.train()
     opt = torch.optim.Adam(model.parameters(), 1e-3)
