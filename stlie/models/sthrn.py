@@ -253,9 +253,16 @@ class StructuredDecoder(nn.Module):
         b = torch.cat([b, b.new_zeros(1)])[self.gather_idx]
         return w, b
 
-    def forward(self, seed: torch.Tensor, h: torch.Tensor, c: torch.Tensor, g_t: torch.Tensor, horizon: int,
-                previous: torch.Tensor | None = None) -> torch.Tensor:
-        """seed: [B, D] last observed frame (previous: the one before); encoder states -> [B, horizon, D]."""
+    def constants(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """What every step reuses: head matrix, head bias, velocity damping (zero for the position residual)."""
+        w, b = self._head_matrix()
+        if self.damping_logit is None:
+            return w, b, torch.zeros_like(self.moving)
+        return w, b, self.moving * torch.sigmoid(self.damping_logit)  # only the predicted dims move
+
+    def initial_state(self, seed: torch.Tensor, h: torch.Tensor, c: torch.Tensor, g_t: torch.Tensor,
+                      previous: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
+        """(x, x_prev, first-layer h, c, spine h, c, then h, c of each limb group) before the first step."""
         B = seed.shape[0]
         hf, cf = h.flatten(2), c.flatten(2)  # [B, T, J*H]
         if self.cfg.decoder_init == "last":
@@ -267,34 +274,43 @@ class StructuredDecoder(nn.Module):
             hs = self.bridge_h(torch.cat([g_t.flatten(1)[:, None], hf], 1).mean(1))
         if previous is None and self.damping_logit is not None:
             raise PoseError("the velocity residual needs the frame before the seed")
+        limbs = [seed.new_zeros(B * len(names), self.hd) for names in self.groups.values() for _ in range(2)]
+        return (seed, previous if previous is not None else seed, h0, c0, hs, c0, *limbs)
+
+    def step(self, state: tuple[torch.Tensor, ...], w_head: torch.Tensor, b_head: torch.Tensor,
+             damping: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """One decoder step: the next frame is ``state[0]`` of the result."""
+        x, x_prev, h1, c1, hs, cs, *limbs = state
+        B = x.shape[0]
+        v = x - x_prev
         first, spine = self.first, self.spine
-        state_first = (h0, c0)
-        state_spine = (hs, c0)
-        groups = [(self.limbs[k], len(v)) for k, v in self.groups.items()]
-        state_group = [(seed.new_zeros(B * n, self.hd),) * 2 for _, n in groups]
-        w_head, b_head = self._head_matrix()
-        damping = self.moving * torch.sigmoid(self.damping_logit) if self.damping_logit is not None else None
-        x = seed
-        x_prev = previous if previous is not None else seed
+        inp = torch.cat([x, v], 1) if self.cfg.decoder_velocity else x
+        h1, c1 = torch.lstm_cell(inp, (h1, c1), first.weight_ih, first.weight_hh, first.bias_ih, first.bias_hh)
+        hs, cs = torch.lstm_cell(h1, (hs, cs), spine.weight_ih, spine.weight_hh, spine.bias_ih, spine.bias_hh)
+        feats, new_limbs = [hs], []
+        for k, (key, names) in enumerate(self.groups.items()):
+            n, cell = len(names), self.limbs[key]
+            hl, cl = torch.lstm_cell(hs if n == 1 else hs.repeat(n, 1), (limbs[2 * k], limbs[2 * k + 1]),
+                                     cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh)
+            new_limbs += [hl, cl]
+            feats.append(hl if n == 1 else hl.view(n, B, self.hd).transpose(0, 1).reshape(B, n * self.hd))  # limb-major rows
+        delta = torch.addmm(b_head, torch.cat(feats, 1), w_head) + damping * v
+        return (x + delta, x, h1, c1, hs, cs, *new_limbs)
+
+    def forward(self, seed: torch.Tensor, h: torch.Tensor, c: torch.Tensor, g_t: torch.Tensor, horizon: int,
+                previous: torch.Tensor | None = None, step=None, constants=None) -> torch.Tensor:
+        """seed: [B, D] last observed frame (previous: the one before); encoder states -> [B, horizon, D].
+
+        ``step`` and ``constants`` replace :meth:`step` and :meth:`constants` (a compiled step,
+        constants computed once for a frozen model).
+        """
+        state = self.initial_state(seed, h, c, g_t, previous)
+        consts = constants if constants is not None else self.constants()
+        step = self.step if step is None else step
         outs = []
         for _ in range(horizon):
-            v = x - x_prev
-            inp = torch.cat([x, v], 1) if self.cfg.decoder_velocity else x
-            state_first = torch.lstm_cell(inp, state_first, first.weight_ih, first.weight_hh, first.bias_ih, first.bias_hh)
-            state_spine = torch.lstm_cell(state_first[0], state_spine, spine.weight_ih, spine.weight_hh, spine.bias_ih, spine.bias_hh)
-            s_out = state_spine[0]
-            feats = [s_out]
-            for k, (cell, n) in enumerate(groups):
-                inp = s_out if n == 1 else s_out.repeat(n, 1)
-                state_group[k] = torch.lstm_cell(inp, state_group[k], cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh)
-                out = state_group[k][0]  # [n * B, hd], limb-major
-                feats.append(out if n == 1 else out.view(n, B, self.hd).transpose(0, 1).reshape(B, n * self.hd))
-            delta = torch.addmm(b_head, torch.cat(feats, 1), w_head)
-            if damping is not None:
-                # Only the predicted dims move; the constant ones stay where they are.
-                delta = delta + damping * v
-            x_prev, x = x, x + delta
-            outs.append(x)
+            state = step(state, *consts)
+            outs.append(state[0])
         return torch.stack(outs, 1)
 
 
@@ -307,14 +323,15 @@ class STHRN(nn.Module):
         self.encoder = STHRNEncoder(cfg)
         self.decoder = StructuredDecoder(cfg)
 
-    def forward(self, observed: torch.Tensor, horizon: int) -> torch.Tensor:
+    def forward(self, observed: torch.Tensor, horizon: int, encoder=None, step=None, constants=None) -> torch.Tensor:
+        """``encoder``, ``step``, ``constants`` replace the module's own (a compiled graph, constants of a frozen model)."""
         if observed.dim() != 3 or observed.shape[-1] != self.cfg.input_dim:
             raise PoseError(f"ST-HRN expects [batch, frames, {self.cfg.input_dim}], got {tuple(observed.shape)}")
         if observed.shape[1] < 3:
             raise PoseError(f"ST-HRN needs at least 3 observed frames, got {observed.shape[1]}")
         enc_in, seed = observed[:, :-1], observed[:, -1]
-        h, c, g_t = self.encoder(enc_in)
-        return self.decoder(seed, h, c, g_t, horizon, previous=enc_in[:, -1])
+        h, c, g_t = (self.encoder if encoder is None else encoder)(enc_in)
+        return self.decoder(seed, h, c, g_t, horizon, previous=enc_in[:, -1], step=step, constants=constants)
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
