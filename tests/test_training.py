@@ -124,3 +124,26 @@ def test_ddp_two_processes_match_single_process(tmp_path, data_root):
 
     init = STHRN(STHRNConfig.from_dict(sa["model_config"])).state_dict()
     assert any(not torch.allclose(init[n], a[n]) for n in a)
+
+
+def test_warm_start_continues_from_another_runs_weights(tmp_path):
+    from stlie.errors import ConfigError
+
+    motion = _synthetic_motion()
+    src = Trainer(_tiny(tmp_path / "src"), tmp_path, motion=motion, progress=False)
+    src.fit()
+    tail = Trainer(_tiny(tmp_path / "tail", init_from=str(tmp_path / "src" / "last.pt"), steps=4, lr_decay=0.01), tmp_path,
+                   motion=motion, progress=False)
+    assert tail.step == 0 and tail.init_step == src.step
+    for (n, a), b in zip(src.model.state_dict().items(), tail.model.state_dict().values()):
+        assert torch.equal(a, b), n
+    assert tail.validate() == pytest.approx(src.validate(), rel=1e-6)  # the same model, not a fresh one
+    tail.fit()
+    assert torch.load(tmp_path / "tail" / "best.pt", weights_only=False)["init_step"] == src.step
+    # on resume the tail's own last.pt wins; a different architecture is refused
+    assert Trainer(_tiny(tmp_path / "tail", init_from=str(tmp_path / "src" / "last.pt"), steps=4, lr_decay=0.01), tmp_path,
+                   motion=motion, progress=False).step == 4
+    other = dict(hidden_per_bone=5, recurrent_steps=2, window=8, dropout=0.1)
+    with pytest.raises(ConfigError, match="model config differs"):
+        Trainer(_tiny(tmp_path / "bad", init_from=str(tmp_path / "src" / "last.pt"), model=ModelConfig(**other)), tmp_path,
+                motion=motion, progress=False)

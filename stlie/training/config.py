@@ -65,6 +65,10 @@ class TrainConfig:
     val_windows: int = 256
     threads: int = 0  #: torch threads per process; 0 keeps torch's default
     out_dir: str = "runs/default"
+    #: Warm start: begin from this checkpoint's weights (and optimiser moments, if it has
+    #: them) at step 0 of this config's schedule, e.g. a decaying-lr tail after a constant-lr
+    #: run. Its model config and normalisation must equal this run's. Ignored on resume.
+    init_from: str | None = None
 
     def __post_init__(self) -> None:
         if self.data.kind not in ("arm", "h36m"):

@@ -14,14 +14,14 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from stlie.checkpoint import save_checkpoint
+from stlie.checkpoint import load_checkpoint, save_checkpoint
 from stlie.errors import ConfigError
 from stlie.models.loss import make_loss_weights, weighted_l2
 from stlie.models.sthrn import STHRN, STHRNConfig
@@ -108,8 +108,10 @@ class Trainer:
         self.history: list[dict] = []
         self.out = Path(cfg.out_dir)
         self.progress = progress and self.dist.rank == 0
+        self.init_step: int | None = None  #: the source run's step, for a warm start
+        if not self._resume() and cfg.init_from:
+            self._warm_start(cfg.init_from)
         self.ddp = torch.nn.parallel.DistributedDataParallel(self.model) if self.dist.enabled else self.model
-        self._resume()
 
     def _horizon_weights(self) -> torch.Tensor:
         h = self.cfg.horizon
@@ -124,21 +126,40 @@ class Trainer:
         return inv / inv.mean()
 
     # --- checkpoints -----------------------------------------------------------------
-    def _resume(self) -> None:
+    def _warm_start(self, source: str) -> None:
+        ck = load_checkpoint(source)
+        if ck.get("model_config") != self.model_cfg.to_dict():
+            raise ConfigError(f"init_from {source}: its model config differs from this run's; warm starts need the same architecture")
+        mine = self.norm.to_dict()
+        theirs = ck.get("norm", {})
+        if set(mine) != set(theirs) or any(not np.allclose(np.asarray(mine[k]), np.asarray(theirs[k])) for k in mine):
+            raise ConfigError(f"init_from {source}: its normalisation statistics differ from this run's data; use the same data config")
+        self.model.load_state_dict(ck["model_state"])
+        if "optimizer" in ck:
+            self.opt.load_state_dict(ck["optimizer"])
+        self.init_step = int(ck.get("step", 0))
+        if self.progress:
+            print(f"{self.cfg.name}: warm start from {source} (its step {self.init_step})")
+
+    def _resume(self) -> bool:
         last = self.out / "last.pt"
         if not last.is_file():
-            return
+            return False
         state = torch.load(last, map_location="cpu", weights_only=False)
         saved, now = _learning_keys(state.get("config") or {}), _learning_keys(self.cfg.to_dict())
-        if saved != now:
-            changed = sorted(k for k in saved.keys() | now.keys() if saved.get(k) != now.get(k))
+        # A setting added to TrainConfig after the run started reads as its default there.
+        defaults = {f.name: f.default for f in fields(TrainConfig) if f.default is not MISSING}
+        changed = sorted(k for k in saved.keys() | now.keys() if saved.get(k, defaults.get(k)) != now.get(k, defaults.get(k)))
+        if changed:
             raise ConfigError(f"{last} was written by a different config (differs in: {', '.join(changed)}); "
                               "use another out_dir or delete it to start over")
         self.model.load_state_dict(state["model_state"])
         self.opt.load_state_dict(state["optimizer"])
         self.step, self.best_val, self.history = state["step"], state["best_val"], state["history"]
+        self.init_step = state.get("init_step")
         if self.progress:
             print(f"resuming {self.cfg.name} from step {self.step} ({last})")
+        return True
 
     def model_payload(self) -> dict:
         return {
@@ -153,6 +174,7 @@ class Trainer:
             "train_config": self.cfg.to_dict(),
             "step": self.step,
             "best_val": self.best_val,
+            "init_step": self.init_step,
         }
 
     def _save(self, best: bool) -> None:
@@ -177,13 +199,14 @@ class Trainer:
         return weighted_l2(pred, target, self.weights, self.horizon_w)
 
     def train_step(self) -> float:
-        rng = np.random.default_rng([self.cfg.seed, self.step])
+        at = self.step + (self.init_step or 0)  # a warm start carries on with the source run's batch sequence
+        rng = np.random.default_rng([self.cfg.seed, at])
         full = self.train_sampler.batch(rng, self.cfg.batch_size)
         mine = torch.from_numpy(full[self.dist.rank :: self.dist.world])
         for g in self.opt.param_groups:
             g["lr"] = self._lr()
         self.model.train()
-        torch.manual_seed(self.cfg.seed * 1_000_003 + self.step)  # dropout masks are a function of the step too
+        torch.manual_seed(self.cfg.seed * 1_000_003 + at)  # dropout masks are a function of the step too
         loss = self._loss(mine, self.ddp, self.cfg.input_noise) * (len(mine) * self.dist.world / len(full))
         self.opt.zero_grad()
         loss.backward()
