@@ -16,7 +16,7 @@ model:
   share_limb_weights: true
   dropout: 0.1          # the official code's keep_prob=0.6 used as drop probability is a bug
   normalise_gates: true
-steps: 1500
+steps: 2500
 batch_size: 16
 lr: 0.001
 lr_decay: 0.01         # cosine to 1e-5 (the paper: constant)
