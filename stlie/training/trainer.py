@@ -138,7 +138,7 @@ class Trainer:
         if "optimizer" in ck:
             self.opt.load_state_dict(ck["optimizer"])
         self.init_step = int(ck.get("step", 0))
-        if self.progress:
+        if self.dist.rank == 0:
             print(f"{self.cfg.name}: warm start from {source} (its step {self.init_step})")
 
     def _resume(self) -> bool:
@@ -157,7 +157,7 @@ class Trainer:
         self.opt.load_state_dict(state["optimizer"])
         self.step, self.best_val, self.history = state["step"], state["best_val"], state["history"]
         self.init_step = state.get("init_step")
-        if self.progress:
+        if self.dist.rank == 0:
             print(f"resuming {self.cfg.name} from step {self.step} ({last})")
         return True
 
