@@ -147,3 +147,14 @@ def test_warm_start_continues_from_another_runs_weights(tmp_path):
     with pytest.raises(ConfigError, match="model config differs"):
         Trainer(_tiny(tmp_path / "bad", init_from=str(tmp_path / "src" / "last.pt"), model=ModelConfig(**other)), tmp_path,
                 motion=motion, progress=False)
+
+
+def test_validation_can_roll_out_past_the_training_horizon(tmp_path):
+    motion = _synthetic_motion()
+    short = Trainer(_tiny(tmp_path / "a"), tmp_path, motion=motion, progress=False)
+    long = Trainer(_tiny(tmp_path / "b", val_horizon=12), tmp_path, motion=motion, progress=False)
+    assert short.val_batch.shape[1] == 8 + 1 + 4 and long.val_batch.shape[1] == 8 + 1 + 12
+    assert long.train_sampler.length == 8 + 1 + 4  # training still rolls out 4 frames
+    # the same weights judged over 12 frames: errors grow with the horizon
+    long.model.load_state_dict(short.model.state_dict())
+    assert np.isfinite(long.validate()) and long.validate() != short.validate()

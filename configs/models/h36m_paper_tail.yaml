@@ -26,6 +26,7 @@ loss: bone_weighted
 val_every: 250
 checkpoint_every: 250
 val_windows: 256
+val_horizon: 25        # select the checkpoint on S11 over the full 1000 ms evaluated (the paper run: 10 frames)
 threads: 2
 out_dir: runs/h36m_paper_tail
 init_from: runs/h36m_paper/last.pt

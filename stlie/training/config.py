@@ -63,6 +63,10 @@ class TrainConfig:
     val_every: int = 250
     checkpoint_every: int = 250
     val_windows: int = 256
+    #: Frames rolled out for validation (checkpoint selection); None: the training horizon.
+    #: Set it to the evaluation's longest horizon (Human3.6M: 25 = 1000 ms) to select for it;
+    #: the validation loss is then a plain mean over those frames of the bone-weighted error.
+    val_horizon: int | None = None
     threads: int = 0  #: torch threads per process; 0 keeps torch's default
     out_dir: str = "runs/default"
     #: Warm start: begin from this checkpoint's weights (and optimiser moments, if it has
@@ -75,6 +79,8 @@ class TrainConfig:
             raise ConfigError(f"data.kind must be 'arm' or 'h36m', not '{self.data.kind}'")
         if self.steps < 1 or self.batch_size < 1 or self.horizon < 1:
             raise ConfigError("steps, batch_size and horizon must be positive")
+        if self.val_horizon is not None and self.val_horizon < 1:
+            raise ConfigError(f"val_horizon must be a positive number of frames or null, not {self.val_horizon}")
         if self.loss not in ("bone_weighted", "l2"):
             raise ConfigError(f"loss must be 'bone_weighted' or 'l2', not '{self.loss}'")
 

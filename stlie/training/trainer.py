@@ -91,7 +91,9 @@ class Trainer:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
         length = cfg.model.window + 1 + cfg.horizon
-        self.motion = motion or build(data_root, cfg.data, length)
+        self.val_h = cfg.val_horizon or cfg.horizon
+        val_length = cfg.model.window + 1 + self.val_h
+        self.motion = motion or build(data_root, cfg.data, max(length, val_length))
         self.norm, mask = model_norm(self.motion.format, self.motion.train)
         layout, per_dim = layout_and_weights(self.motion.format, self.norm, mask)
         self.model_cfg = build_model_config(cfg, self.norm.dims_used.size, layout)
@@ -99,7 +101,7 @@ class Trainer:
         self.weights = make_loss_weights(cfg.loss, per_dim, mask)
         norm_seqs = lambda seqs: [self.norm.normalize(s).astype(np.float32) for s in seqs]  # noqa: E731
         self.train_sampler = WindowSampler(norm_seqs(self.motion.train), length)
-        self.val_sampler = WindowSampler(norm_seqs(self.motion.val), length) if self.motion.val else None
+        self.val_sampler = WindowSampler(norm_seqs(self.motion.val), val_length) if self.motion.val else None
         self.val_batch = self.val_sampler.batch(np.random.default_rng(cfg.seed + 10_000), cfg.val_windows) if self.val_sampler else None
         self.horizon_w = self._horizon_weights()
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -190,13 +192,14 @@ class Trainer:
         frac = self.step / max(1, self.cfg.steps)
         return self.cfg.lr * (self.cfg.lr_decay + (1 - self.cfg.lr_decay) * 0.5 * (1 + math.cos(math.pi * frac)))
 
-    def _loss(self, batch: torch.Tensor, model, noise: float = 0.0) -> torch.Tensor:
+    def _loss(self, batch: torch.Tensor, model, noise: float = 0.0, frame_weights: torch.Tensor | None = None) -> torch.Tensor:
         obs = batch[:, : self.cfg.model.window + 1]
         if noise > 0:  # tracker-like jitter on what the model sees, never on the targets
             obs = obs + noise * torch.randn_like(obs) * (self.weights > 0)
         target = batch[:, self.cfg.model.window + 1 :]
-        pred = model(obs, self.cfg.horizon)
-        return weighted_l2(pred, target, self.weights, self.horizon_w)
+        w = self.horizon_w if frame_weights is None else frame_weights
+        pred = model(obs, len(w))
+        return weighted_l2(pred, target[:, : len(w)], self.weights, w)
 
     def train_step(self) -> float:
         at = self.step + (self.init_step or 0)  # a warm start carries on with the source run's batch sequence
@@ -220,7 +223,9 @@ class Trainer:
         if self.val_batch is None:
             return math.nan
         self.model.eval()
-        losses = [float(self._loss(torch.from_numpy(self.val_batch[i : i + 64]), self.model)) for i in range(0, len(self.val_batch), 64)]
+        frames = None if self.cfg.val_horizon is None else torch.ones(self.val_h)
+        losses = [float(self._loss(torch.from_numpy(self.val_batch[i : i + 64]), self.model, frame_weights=frames))
+                  for i in range(0, len(self.val_batch), 64)]
         return float(np.mean(losses))
 
     def fit(self, max_steps: int | None = None) -> dict:
