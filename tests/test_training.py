@@ -158,3 +158,15 @@ def test_validation_can_roll_out_past_the_training_horizon(tmp_path):
     # the same weights judged over 12 frames: errors grow with the horizon
     long.model.load_state_dict(short.model.state_dict())
     assert np.isfinite(long.validate()) and long.validate() != short.validate()
+
+
+def test_evaluation_report_names_the_run_and_step(tmp_path):
+    from stlie.commands.evaluate import _provenance
+
+    motion = _synthetic_motion()
+    Trainer(_tiny(tmp_path / "src"), tmp_path, motion=motion, progress=False).fit()
+    Trainer(_tiny(tmp_path / "tail", init_from=str(tmp_path / "src" / "last.pt"), steps=6, val_horizon=7), tmp_path,
+            motion=motion, progress=False).fit()
+    line, info = _provenance(str(tmp_path / "tail" / "best.pt"))
+    assert info["run"] == "tiny" and info["init_step"] == 12 and info["val_horizon"] == 7
+    assert f"step {info['step']:,} after a warm start from step 12" in line and "over 7 frames" in line

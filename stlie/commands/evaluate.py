@@ -84,11 +84,29 @@ def _arm(args, root) -> tuple[str, dict]:
     return "### Wrist position RMS error (mm) on the held-out arm sequences\n\n" + markdown_table(header, rows), js
 
 
+def _provenance(checkpoint: str) -> tuple[str, dict]:
+    """Which run and step the evaluated checkpoint is, for the report's first line."""
+    from stlie.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(checkpoint)
+    cfg = ck.get("train_config") or {}
+    info = {"checkpoint": str(checkpoint), "run": cfg.get("name"), "step": ck.get("step"), "init_step": ck.get("init_step"),
+            "best_val": ck.get("best_val"), "val_horizon": cfg.get("val_horizon") or cfg.get("horizon")}
+    steps = f"step {info['step']:,}" if info["step"] is not None else "step unknown"
+    if info["init_step"]:
+        steps += f" after a warm start from step {info['init_step']:,} ({info['step'] + info['init_step']:,} in all)"
+    val = f"; validation loss {info['best_val']:.4f} over {info['val_horizon']} frames" if info["best_val"] is not None else ""
+    return f"Checkpoint `{checkpoint}`: run `{info['run']}`, {steps}{val}.", info
+
+
 def main(args: argparse.Namespace) -> int:
     from stlie.data.paths import find_data_root
 
     root = find_data_root(args.data)
     md, js = _h36m(args, root) if args.protocol == "h36m" else _arm(args, root)
+    if args.checkpoint and "sthrn" in args.methods:
+        line, info = _provenance(args.checkpoint)
+        md, js = f"{line}\n\n{md}", {"checkpoint": info, **js}
     print(md)
     if args.out:
         out = Path(args.out)
