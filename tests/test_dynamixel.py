@@ -147,8 +147,10 @@ def test_reg_write_takes_effect_on_action(bus):
     port, ph = open_sdk(bus.port)
     assert ph.regWriteTxRx(port, 3, 116, 4, list((1234).to_bytes(4, "little"))) == (0, 0)
     assert bus.servo(3).get("Goal_Position") == 2048
-    ph.action(port, 3)
-    time.sleep(0.02)
+    ph.action(port, 3)  # no status reply: poll until the emulator has run it (a VM stall can delay it)
+    deadline = time.monotonic() + 1.0
+    while bus.servo(3).get("Goal_Position") != 1234 and time.monotonic() < deadline:
+        time.sleep(0.005)
     assert bus.servo(3).get("Goal_Position") == 1234
 
 

@@ -140,10 +140,12 @@ def test_stale_replies_leak_through_the_stock_port_but_not_the_backends(bus):
         if cls is not scs.PortHandler:
             port.margin_ms = 34.0  # the same window as the stock port for the first read...
         bus.set_position(1, 2000)
-        bus.faults.delay_next(0.06, servo_id=1)
+        # 200 ms late: far past the ~34 ms window even if this VM stalls the test for a while
+        # (at 60 ms a stall let the reply land inside the window under load)
+        bus.faults.delay_next(0.2, servo_id=1)
         assert ph.read2ByteTxRx(port, 1, 56)[1] == scs.COMM_RX_TIMEOUT  # the ~34 ms window closes first
         bus.set_position(1, 2500)
-        time.sleep(0.3)  # the late reply (2000) is now waiting in the input buffer
+        time.sleep(0.45)  # the late reply (2000) is now waiting in the input buffer
         port.margin_ms = 300.0  # ...and a patient one for the second (the stock port reads the stale reply at once)
         assert ph.read2ByteTxRx(port, 1, 56)[0] == expect
         time.sleep(0.02)
