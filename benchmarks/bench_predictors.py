@@ -4,6 +4,8 @@
 
 Latency is measured at the runtime's window (the model's 25 frames) for the horizons the
 runtime asks for: 8 frames (200 ms latency + lead + margin) and 28 frames (1000 ms).
+"sthrn" is the runtime's path (the NumPy forward pass, ``stlie.models.sthrn_numpy``);
+"sthrn (torch)" the same model in torch.
 Run it on an otherwise idle machine: p99 measures the scheduler as much as the model, so a
 "fixed CPU work" row beside each ST-HRN row times plain matrix products of the same median
 length with the same harness: its p99 is what the machine adds to any call that long.
@@ -74,9 +76,11 @@ def main() -> None:
     sthrn = make_predictor("sthrn", "arm_lie", checkpoint=args.checkpoint)
     window = sthrn.min_window
     obs = sthrn.norm.mean + 0.1 * rng.normal(size=(window, sthrn.norm.dim))
-    for method in ("none", "constant_velocity", "damped_velocity", "sthrn"):
-        p = sthrn if method == "sthrn" else make_predictor(method, "arm_lie")
-        params = p.model.num_parameters() if method == "sthrn" else 0
+    cases = [(m, make_predictor(m, "arm_lie")) for m in ("none", "constant_velocity", "damped_velocity")]
+    cases += [("sthrn", sthrn),  # the runtime's path: NumPy at batch 1
+              ("sthrn (torch)", make_predictor("sthrn", "arm_lie", checkpoint=args.checkpoint, engine="torch"))]
+    for method, p in cases:
+        params = p.model.num_parameters() if method.startswith("sthrn") else 0
         for horizon in (8, 28):
             p50, p99 = _latency(lambda: p.predict(obs, horizon), args.n)
             rows.append({"method": method, "window": window, "horizon": horizon, "p50_ms": p50, "p99_ms": p99, "parameters": params})

@@ -4,6 +4,9 @@
 ``stlie.features``) and returns ``(horizon, D)`` at the format's model rate. Methods are
 chosen by name: ``none`` (= zero velocity, no compensation), ``constant_velocity``,
 ``damped_velocity`` and ``sthrn`` (a trained checkpoint; the bundled ``arm_sthrn`` by default).
+Single-window ST-HRN predictions (the runtime's) run on the NumPy forward pass where the model
+allows it (``stlie.models.sthrn_numpy``: the same numbers to float32 rounding, 2x faster at
+batch 1); batches run in torch.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from stlie.checkpoint import load_checkpoint
 from stlie.data.normalization import NormStats
 from stlie.errors import CheckpointError, PoseError
 from stlie.features import MotionFormat, get_format
-from stlie.models import baselines
+from stlie.models import baselines, sthrn_numpy
 from stlie.models.sthrn import STHRN, STHRNConfig
 
 
@@ -63,6 +66,17 @@ class STHRNPredictor:
     max_horizon: int
     name: str = "sthrn"
     info: dict = field(default_factory=dict)
+    #: "auto" (NumPy for single windows where the model allows it), "numpy" or "torch"
+    engine: str = "auto"
+    _numpy: sthrn_numpy.NumpySTHRN | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.engine not in ("auto", "numpy", "torch"):
+            raise ValueError(f"engine must be 'auto', 'numpy' or 'torch', not {self.engine!r}")
+        if self.engine == "numpy" and not sthrn_numpy.supports(self.model):
+            raise ValueError("engine 'numpy' needs encoder weights shared across frames; use 'torch' or 'auto' for this model")
+        if self.engine != "torch" and sthrn_numpy.supports(self.model):
+            self._numpy = sthrn_numpy.NumpySTHRN(self.model)  # a snapshot: the weights are frozen from here
 
     @property
     def min_window(self) -> int:
@@ -72,7 +86,11 @@ class STHRNPredictor:
         window = _check_window(window, self.format, self.min_window)
         if not 1 <= horizon <= self.max_horizon:
             raise PoseError(f"horizon {horizon} frames is outside 1..{self.max_horizon} (trained on {self.trained_horizon}); lower the latency or retrain with a longer horizon")
-        return self.predict_batch(window[None, -self.min_window :], horizon)[0]
+        window = window[None, -self.min_window :]
+        if self._numpy is None:
+            return self.predict_batch(window, horizon)[0]
+        z = self.norm.normalize(window).astype(np.float32)
+        return self.norm.unnormalize(self._numpy(z, horizon).astype(np.float64))[0]
 
     @torch.no_grad()
     def predict_batch(self, windows: np.ndarray, horizon: int) -> np.ndarray:
@@ -83,7 +101,7 @@ class STHRNPredictor:
         return self.norm.unnormalize(y)
 
 
-def load_sthrn(checkpoint: str = "arm_sthrn", expect_format: str | None = None) -> STHRNPredictor:
+def load_sthrn(checkpoint: str = "arm_sthrn", expect_format: str | None = None, engine: str = "auto") -> STHRNPredictor:
     ck = load_checkpoint(checkpoint)
     fmt = get_format(ck["format"]["format"])
     if list(ck["format"]["bones"]) != list(fmt.skeleton.bone_joints):
@@ -100,14 +118,14 @@ def load_sthrn(checkpoint: str = "arm_sthrn", expect_format: str | None = None) 
     norm = NormStats.from_dict(ck["norm"])
     if norm.dims_used.size != cfg.input_dim:
         raise CheckpointError(f"checkpoint {checkpoint}: normalisation keeps {norm.dims_used.size} dims but the model reads {cfg.input_dim}")
-    return STHRNPredictor(model, fmt, norm, float(ck["rate_hz"]), int(ck["horizon"]), int(ck.get("max_horizon", 4 * ck["horizon"])), info=ck.get("data", {}))
+    return STHRNPredictor(model, fmt, norm, float(ck["rate_hz"]), int(ck["horizon"]), int(ck.get("max_horizon", 4 * ck["horizon"])), info=ck.get("data", {}), engine=engine)
 
 
 METHODS = ("none", "constant_velocity", "damped_velocity", "sthrn")
 
 
-def make_predictor(method: str, fmt: str = "arm_lie", checkpoint: str | None = None, rate_hz: float = 25.0):
-    """Build a predictor by name. ``sthrn`` loads ``checkpoint`` (default: the bundled arm model)."""
+def make_predictor(method: str, fmt: str = "arm_lie", checkpoint: str | None = None, rate_hz: float = 25.0, engine: str = "auto"):
+    """Build a predictor by name. ``sthrn`` loads ``checkpoint`` (default: the bundled arm model); ``engine``: see STHRNPredictor."""
     f = get_format(fmt)
     if method in ("none", "zero_velocity"):
         return BaselinePredictor("none", f, rate_hz=rate_hz, min_window=1)
@@ -116,5 +134,5 @@ def make_predictor(method: str, fmt: str = "arm_lie", checkpoint: str | None = N
     if method == "damped_velocity":
         return BaselinePredictor(method, f, 0.8, rate_hz=rate_hz)
     if method == "sthrn":
-        return load_sthrn(checkpoint or "arm_sthrn", expect_format=fmt)
+        return load_sthrn(checkpoint or "arm_sthrn", expect_format=fmt, engine=engine)
     raise PoseError(f"unknown method '{method}'; choose one of {', '.join(METHODS)}")
