@@ -2,15 +2,15 @@
 
 At batch 1 the shipped model is tiny (6 bones, 16 hidden units per bone, a 96-wide decoder),
 so PyTorch's per-operator dispatch, not arithmetic, sets its latency: a decoder step is three
-LSTM cells and a head, ~100 us in torch against ~20 us here. This module computes exactly
+LSTM cells and a head, ~100 us in torch against ~50 us here. This module computes exactly
 what ``STHRN.forward`` computes in eval mode (no dropout), from the same weights, with the
 work rearranged for small arrays:
 
 - encoder: each gate source is projected once per step and shifted afterwards
   (``shift(h) @ W == shift(h @ W)`` when W is shared across frames), the input and global
   state projections are taken on their own rows rather than broadcast over every unit, and
-  all of ``h``'s projections (six neighbour/gate blocks, both global-state unit gates) are one
-  matrix product;
+  all of ``h``'s projections (the gates' four neighbour blocks, both global-state unit gates)
+  are one matrix product; the gate softmax runs on a gate-major copy (contiguous slabs);
 - LSTM cells: sigmoid(z) = (1 + tanh(z / 2)) / 2 with the halves folded into the weights, so
   one tanh covers all four gates.
 
