@@ -158,7 +158,12 @@ def test_refuses_unsafe_commands_without_sending(emu, cfg):
     with URRobot(cfg, host=emu.host, stale_after_s=STALE_S) as robot:
         q = robot.read_state().position
         robot.command_positions(q)
+        deadline = time.monotonic() + 1.0  # the servoJ packet reaches the controller a little later
+        while emu.status()["servoj_packets"] < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.05)
         sent = emu.status()["servoj_packets"]
+        assert sent >= 1
         over = q.copy()
         over[2] = 3.2  # elbow limit is pi
         for bad, match in ((over, "elbow_joint"), (np.full(6, np.nan), "non-finite"), (q[:5], "shape"),

@@ -219,25 +219,33 @@ class URRobot(RobotBase):
         """Turn a worker state report into a sticky fault when the arm cannot be commanded."""
         if self._fault is not None:
             raise RobotError(self._fault)
+        frozen, waited = False, 0.0
+        if not st["program_running"] and not self._in_recheck:
+            # A safety stop halts the control script; the controller may report the script's end a
+            # few RTDE packets before the safety status. Look again so the message names the cause.
+            # A closed connection can also end the script first: then RTDE has stopped too (no new
+            # timestamp while it should stream at hundreds of Hz), and the message names the link.
+            self._in_recheck = True
+            try:
+                before, t0 = st["timestamp"], time.monotonic()
+                for _ in range(6):  # 50 ms, and up to 0.3 s while nothing new arrives (a VM stall)
+                    time.sleep(0.05)
+                    st = self._call(("state",))
+                    if st["timestamp"] != before or not st["rtde_connected"]:
+                        break
+                frozen, waited = st["timestamp"] == before, time.monotonic() - t0
+            finally:
+                self._in_recheck = False
         now, host = time.monotonic(), self.host
         if not st["rtde_connected"]:
             self._set_fault(f"lost the RTDE connection to the UR controller at {host}:{RTDE_PORT}; stopped "
                             f"commanding. Check the network cable and the controller, then reconnect")
         if st["timestamp"] != self._last_ts:
             self._last_ts, self._ts_changed = st["timestamp"], now
-        elif now - self._ts_changed > self.settings.stale_after_s:
+        if frozen or now - self._ts_changed > self.settings.stale_after_s:
             self._set_fault(f"RTDE state from {host}:{RTDE_PORT} is stale: the controller timestamp has not "
-                            f"advanced for {now - self._ts_changed:.2f} s (connection lost or controller frozen); "
+                            f"advanced for {max(now - self._ts_changed, waited):.2f} s (connection lost or controller frozen); "
                             f"stopped commanding. Check the network and the controller, then reconnect")
-        if not st["program_running"] and not self._in_recheck:
-            # A safety stop halts the control script; the controller may report the script's end a
-            # few RTDE packets before the safety status. Look again so the message names the cause.
-            self._in_recheck = True
-            try:
-                time.sleep(0.05)
-                st = self._call(("state",))
-            finally:
-                self._in_recheck = False
         mode = st["safety_mode"]
         if mode == 3 or st["safety_bits"] & 0b100:
             self._set_fault(f"UR robot at {host} is in a protective stop; it stopped and no command is sent. "
