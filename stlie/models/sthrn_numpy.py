@@ -53,14 +53,14 @@ class _Cell:
         self.w_hh = _np(cell.weight_hh).T * half
         self.w = np.concatenate([self.w_ih, self.w_hh])  # [input; h] in one product
         self.b = (_np(cell.bias_ih) + _np(cell.bias_hh)) * half
-        self.offset = 1.0 - half  # sigmoid(z) = 0.5 + 0.5 tanh(z / 2); g: tanh(z)
+        self.scale, self.offset = half, 1.0 - half  # sigmoid(z) = 0.5 + 0.5 tanh(z / 2); g: tanh(z)
         self.hd = hd
 
     def __call__(self, z: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``z``: the gate pre-activations less the bias (input and hidden products)."""
         hd = self.hd
         s = np.tanh(z + self.b)
-        s *= 1.0 - self.offset
+        s *= self.scale
         s += self.offset
         c = s[..., hd : 2 * hd] * c + s[..., :hd] * s[..., 2 * hd : 3 * hd]
         return s[..., 3 * hd :] * np.tanh(c), c
