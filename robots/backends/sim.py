@@ -34,6 +34,7 @@ class SimRobot(RobotBase):
         viewer: bool = False,
         clock: Callable[[], float] = time.monotonic,
         model: str | None = None,
+        response_tau: float = 0.0,
     ) -> None:
         """
         Args:
@@ -43,6 +44,8 @@ class SimRobot(RobotBase):
             viewer: open MuJoCo's passive viewer on connect (needs a display).
             clock: monotonic time source in s (tests may pass a fake clock).
             model: MJCF name overriding ``config.model``.
+            response_tau: time constant (s) of a first-order filter on the commands, as a UR
+                controller's servoJ lookahead smooths them (0: none, the targets act at once).
         """
         self.config = config
         self.realtime = bool(realtime)
@@ -71,6 +74,9 @@ class SimRobot(RobotBase):
         self._period = 1.0 / config.control_rate_hz
         self._t0 = 0.0
         self._connected = False
+        self.response_tau = float(response_tau)
+        self._filtered: np.ndarray | None = None
+        self._filtered_t = 0.0
 
     # ------------------------------------------------------------------ protocol
     @property
@@ -87,6 +93,7 @@ class SimRobot(RobotBase):
         full = self.arm.qpos
         full[self._idx] = self._start
         self.arm.reset(np.clip(full, self.arm.lower_limits, self.arm.upper_limits))
+        self._filtered = None
         self._t0 = self._clock()
         self._connected = True
         if self._want_viewer:
@@ -136,6 +143,13 @@ class SimRobot(RobotBase):
         return self.arm.ee_position()
 
     def _set(self, q: np.ndarray) -> None:
+        if self.response_tau > 0:
+            now = self.arm.time
+            if self._filtered is None:
+                self._filtered = self.arm.qpos[self._idx].copy()
+            a = 1.0 - np.exp(-max(now - self._filtered_t, self._period) / self.response_tau)
+            self._filtered = self._filtered + a * (q - self._filtered)
+            self._filtered_t, q = now, self._filtered
         targets = self.arm.targets
         targets[self._idx] = q
         self.arm.set_targets(targets)

@@ -6,9 +6,17 @@ For every tick after the arm first tracks (plus a warm-up), per pipeline:
   pose retargets to at that instant (what a user feels: robot space, same arm, same limits);
 * joint error against the same reference;
 * forecast error: the forecast's wrist (operator torso frame) at the instant the tick sampled
-  it, against the true wrist at that instant, so forecasting and tracking separate.
+  it, against the true wrist at that instant, so forecasting and tracking separate;
+* optionally the end-effector distance to the floor arm (the same arm driven by the true pose
+  at zero latency) at the same tick;
+* jerk of the command (third difference of consecutive tracking commands, rad/s^3);
+* per-window RMS (``window_s``), so a run states a 95% interval, not only a mean.
 
-Sums and histograms only (0.5 mm bins), so memory stays fixed however long the run.
+Sums and histograms only (0.5 mm bins), so memory stays fixed however long the run (the
+window sums grow by one pair per ``window_s`` seconds).
+
+The reference (``Reference``) is retargeted once per recording frame and interpolated in joint
+space, not solved by IK every tick: 1.3 ms per solve at 500 Hz would cost more than the run.
 """
 
 from __future__ import annotations
@@ -52,29 +60,88 @@ class ErrorStat:
         return (k + 0.5) * BIN_MM
 
 
+class Reference:
+    """Where the true operator motion puts the arm: IK of every recording frame, interpolated in joint space.
+
+    Times are recording seconds (0 = its first frame); outside the recording there is no reference.
+    """
+
+    def __init__(self, rec, retargeter, side: str, max_solves: int = 20):
+        from stlie.runtime.pipeline import torso_keypoints
+        from stlie.runtime.trajectory import SIDES, side_keypoints
+
+        self.times = np.asarray(rec.times, dtype=float)
+        self.duration = float(self.times[-1] - self.times[0])
+        kp = np.stack([torso_keypoints(w) for w in rec.keypoints])
+        self.wrists = kp[:, SIDES[side][2]]
+        joints = []
+        for frame in kp:
+            q = retargeter.retarget(side_keypoints(frame, side), side)
+            tol = getattr(retargeter, "tolerance", None)
+            for _ in range(max_solves if tol is not None else 0):  # converge: the reference must not lag
+                if not getattr(retargeter, "last_error", 0.0) > tol:
+                    break
+                q = retargeter.retarget(side_keypoints(frame, side), side)
+            joints.append(q)
+        self.q = np.asarray(joints)
+
+    def _lerp(self, values: np.ndarray, t: float) -> np.ndarray | None:
+        if not 0.0 <= t <= self.duration:
+            return None
+        k = int(np.clip(np.searchsorted(self.times, t) - 1, 0, len(self.times) - 2))
+        t0, t1 = self.times[k], self.times[k + 1]
+        a = float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0))
+        return (1 - a) * values[k] + a * values[k + 1]
+
+    def joints(self, t: float) -> np.ndarray | None:
+        return self._lerp(self.q, t)
+
+    def wrist(self, t: float) -> np.ndarray | None:
+        """True wrist (operator torso frame) at recording time t."""
+        return self._lerp(self.wrists, t)
+
+
 @dataclass
 class PipelineScore:
     ee: ErrorStat = field(default_factory=ErrorStat)
     forecast: ErrorStat = field(default_factory=ErrorStat)
+    vs_floor: ErrorStat = field(default_factory=ErrorStat)
     joint_sum_sq: float = 0.0
     joint_n: int = 0
+    jerk_sum_sq: float = 0.0
+    jerk_n: int = 0
+    windows: dict = field(default_factory=dict)  #: window index -> [sum of squared ee mm, count]
     first_tracking: float | None = None
     first_scored: float | None = None
     last_scored: float | None = None
     tracking_ticks: int = 0
     ticks: int = 0
+    cmds: list = field(default_factory=list)  #: the last three tracking commands, for the jerk
+
+
+def interval95(values) -> float | None:
+    """Half-width of the normal 95% interval of the mean of ``values`` (None below two values)."""
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    return float(1.96 * v.std(ddof=1) / np.sqrt(len(v))) if len(v) >= 2 else None
 
 
 class Scorer:
     def __init__(self, ring: TickRing, reference: Callable[[float], np.ndarray | None], fk: Callable | None,
-                 true_wrist: Callable[[float], np.ndarray | None], warmup_s: float):
+                 true_wrist: Callable[[float], np.ndarray | None], warmup_s: float, dt: float | None = None,
+                 floor_ee: Callable[[float], np.ndarray | None] | None = None, window_s: float = 2.0, keep_ee: bool = False):
         self.ring = ring
         self.reference = reference
         self.fk = fk
         self.true_wrist = true_wrist
         self.warmup_s = warmup_s
+        self.dt = dt
+        self.floor_ee = floor_ee
+        self.window_s = window_s
         self.scores = {name: PipelineScore() for name in ring.names}
         self.ref = np.full((ring.capacity, ring.n), np.nan)  #: reference joints per slot, for the log
+        self.ee = np.full((ring.capacity, len(ring.names), 3), np.nan)  #: end effector per slot and pipeline
+        #: with keep_ee, every tick's (time, reference ee, ee per pipeline), for plots and the floor lookup
+        self.kept: list | None = [] if keep_ee else None
 
     def __call__(self, ring: TickRing, idx: np.ndarray) -> None:
         for i in idx:
@@ -82,14 +149,26 @@ class Scorer:
             q_ref = self.reference(t)
             self.ref[i] = np.nan if q_ref is None else q_ref
             ref_ee = self.fk(q_ref) if (q_ref is not None and self.fk is not None) else None
+            floor = self.floor_ee(t) if self.floor_ee is not None else None
             for p, name in enumerate(ring.names):
                 s = self.scores[name]
                 s.ticks += 1
+                ee = self.fk(ring.q[i, p]) if self.fk is not None else None
+                self.ee[i, p] = np.nan if ee is None else ee
                 if ring.state[i, p] != TRACKING:
+                    s.cmds.clear()
                     continue
                 s.tracking_ticks += 1
                 if s.first_tracking is None:
                     s.first_tracking = t
+                if self.dt:
+                    s.cmds.append(ring.cmd[i, p].copy())
+                    if len(s.cmds) == 4:
+                        c = s.cmds
+                        jerk = (c[3] - 3 * c[2] + 3 * c[1] - c[0]) / self.dt**3
+                        s.jerk_sum_sq += float((jerk**2).sum())
+                        s.jerk_n += len(jerk)
+                        del c[0]
                 if q_ref is None or t < s.first_tracking + self.warmup_s:
                     continue
                 s.first_scored = t if s.first_scored is None else s.first_scored
@@ -98,12 +177,26 @@ class Scorer:
                 s.joint_sum_sq += float(((q - q_ref) ** 2).sum())
                 s.joint_n += len(q)
                 if ref_ee is not None:
-                    s.ee.add([np.linalg.norm(self.fk(q) - ref_ee) * 1000.0])
+                    mm = float(np.linalg.norm(ee - ref_ee) * 1000.0)
+                    s.ee.add([mm])
+                    w = s.windows.setdefault(int(t // self.window_s), [0.0, 0])
+                    w[0] += mm * mm
+                    w[1] += 1
+                if floor is not None and ee is not None:
+                    s.vs_floor.add([np.linalg.norm(ee - floor) * 1000.0])
                 ts = ring.t_sample[i, p]
                 if np.isfinite(ts):
                     w = self.true_wrist(ts)
                     if w is not None:
                         s.forecast.add([np.linalg.norm(ring.wrist[i, p] - w) * 1000.0])
+            if self.kept is not None:
+                self.kept.append((float(t), ref_ee, self.ee[i].copy()))
+
+    def window_rms(self, name: str, min_share: float = 0.5) -> list[float]:
+        """RMS end-effector error (mm) of each scored window at least ``min_share`` full."""
+        s = self.scores[name]
+        full = max((n for _, n in s.windows.values()), default=0)
+        return [float(np.sqrt(q / n)) for q, n in s.windows.values() if n >= min_share * full and n > 0]
 
     def summary(self, name: str, rate_hz: float) -> dict:
         s = self.scores[name]
@@ -113,6 +206,11 @@ class Scorer:
             return {**out, "ee_rms_mm": None, "samples": 0, "scored_s": 0.0}
         out.update({"joint_rms_rad": float(np.sqrt(s.joint_sum_sq / s.joint_n)), "samples": s.joint_n // self.ring.n,
                     "scored_s": float(s.last_scored - s.first_scored + 1.0 / rate_hz)})
-        out.update({"ee_rms_mm": s.ee.rms, "ee_p95_mm": s.ee.percentile(95)})
+        windows = self.window_rms(name)
+        out.update({"ee_rms_mm": s.ee.rms, "ee_p95_mm": s.ee.percentile(95), "ee_rms_ci95_mm": interval95(windows),
+                    "ee_window_rms_mm": windows, "window_s": self.window_s})
         out.update({"forecast_wrist_rms_mm": s.forecast.rms, "forecast_wrist_p95_mm": s.forecast.percentile(95)})
+        out["jerk_rms"] = float(np.sqrt(s.jerk_sum_sq / s.jerk_n)) if s.jerk_n else None  # rad/s^3
+        if s.vs_floor.n:
+            out.update({"ee_vs_floor_rms_mm": s.vs_floor.rms, "ee_vs_floor_p95_mm": s.vs_floor.percentile(95)})
         return out

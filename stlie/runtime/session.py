@@ -31,12 +31,15 @@ from stlie.models.registry import DEFAULT_METHOD, get_method, make_predictor
 from stlie.representation import torso_frame
 from stlie.runtime.control_loop import LoopTiming, run_loop
 from stlie.runtime.history import HistoryBuffer
+from stlie.runtime.demo_operator import play_operator
+from stlie.runtime.pipeline import Pipeline, torso_keypoints  # noqa: F401 - torso_keypoints: part of this module's API
 from stlie.runtime.predictor_runner import PredictorRunner, RemotePredictor
-from stlie.runtime.scoring import Scorer
+from stlie.runtime.progress import start_progress
+from stlie.runtime.scoring import Reference, Scorer
 from stlie.runtime.sources import load_source
+from stlie.runtime.summary import format_summary  # noqa: F401 - the CLI's import
 from stlie.runtime.ticklog import STATE_CODE, STATES, TickConsumer, TickRing
-from stlie.runtime.trajectory import SIDES, apply_offset, bone_offset, side_keypoints
-from stlie.skeleton import ARM, arm_keypoints_with_root
+from stlie.runtime.trajectory import SIDES
 
 #: A demo run whose scored span is shorter than this says so and fails: too few samples to read.
 MIN_SCORED_S = 5.0
@@ -82,115 +85,6 @@ class RunOptions:
     strict: bool = True  #: a run that never tracked, scored too little or overran heavily reports problems (exit 1)
 
 
-@dataclass
-class Pipeline:
-    """One robot driven by one predictor: sample -> retarget -> safety -> command."""
-
-    name: str
-    runner: PredictorRunner
-    robot: object
-    retargeter: object
-    safety: SafetyLayer
-    side: str
-    lead_s: float
-    ee: object = None  #: q -> end-effector position, for the summary
-    beyond: int = 0
-    smooth_s: float = 0.0  #: time constant with which the step between consecutive forecasts fades out (0: switch at once)
-    _cache: tuple = (None, None, None)  #: (trajectory, target, keypoints) when the trajectory is a single held frame
-    _shown: np.ndarray | None = None  #: the frame sent to the retargeter last tick
-    _traj: object = None  #: the forecast being followed
-    _offset: np.ndarray | None = None  #: per-bone step from the new forecast to what was shown when it arrived
-    _offset_t: float = 0.0
-    last_sample: tuple | None = None  #: (robot time sampled, (6, 3) torso-frame keypoints) of this tick's forecast
-    tracking_ticks: int = 0
-
-    def _weight(self, now: float) -> float:
-        return float(np.exp(-max(now - self._offset_t, 0.0) / self.smooth_s)) if self._offset is not None and self.smooth_s > 0 else 0.0
-
-    def sample(self, now: float) -> np.ndarray | None:
-        """Torso-frame keypoints the robot should be at when this tick's command lands.
-
-        Each new forecast starts from a newer observation, so it differs a little (measured
-        p99 15 mm at the wrist) from the last one at the same instant. Rather than low-pass
-        the output (a filter lags every fast motion: measured 10% of the forecast's gain lost on
-        a CMU take), the step between the two forecasts at the switch is kept as a per-bone
-        offset on the new forecast and fades out with time constant ``smooth_s``: no jump
-        reaches the rate limiter, and the new forecast's motion is followed at once, lag-free.
-        """
-        traj = self.runner.latest
-        if traj is None:
-            return None
-        t = now + self.lead_s
-        frame, beyond = traj.sample_frame(t)
-        self.beyond += beyond
-        if traj is not self._traj:
-            if self._traj is not None and len(self._traj.frames) > 1 and self.smooth_s > 0:
-                old, _ = self._traj.sample_frame(t)
-                shown = old if self._offset is None else apply_offset(old, self._offset, self._weight(now))
-                self._offset, self._offset_t = bone_offset(frame, shown), now
-            else:
-                self._offset = None
-            self._traj = traj
-        self._shown = frame if self._offset is None else apply_offset(frame, self._offset, self._weight(now))
-        kp = arm_lie_to_torso_keypoints(self._shown, traj.lengths)
-        self.last_sample = (t, kp)
-        return kp
-
-    def tick(self, now: float, data_age: float) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
-        traj = self.runner.latest
-        target = None
-        if traj is not None and len(traj.frames) == 1 and self._cache[0] is traj:
-            target = self._cache[1]  # a held pose retargets to the same joints: skip the IK
-            self.last_sample = (now + self.lead_s, self._cache[2])
-        elif traj is not None:
-            if len(traj.frames) > 1:
-                kp = self.sample(now)
-            else:
-                kp = traj.sample_keypoints(now)[0]
-                self.last_sample = (now + self.lead_s, kp)
-            target = self.retargeter.retarget(side_keypoints(kp, self.side), self.side)
-            self._cache = (traj, target, kp)
-        current = self.robot.read_state().position
-        cmd = self.safety.step(target, now, data_age, current)
-        self.tracking_ticks += self.safety.state == SafetyState.TRACKING
-        self.robot.command_positions(cmd)
-        return target, cmd, current
-
-
-def torso_keypoints(world_kp: np.ndarray) -> np.ndarray:
-    """(6, 3) z-up world keypoints -> the same in the operator's torso frame."""
-    pts = arm_keypoints_with_root(world_kp)
-    return torso_frame(ARM, pts).to_local(pts)[1:]
-
-
-def _operator_side(conn, source: str | None, source_rate: float, target: tuple, key: str | None, insecure: bool,
-                   delay: float, jitter: float, loss: float, seed: int, preroll_s: float = 0.0) -> None:
-    """The operator's world, in its own process: the recording played over the emulated link."""
-    from sim.link_emulator import LinkEmulator
-    from stlie.link import OperatorLink
-
-    rec = load_source(source, source_rate)
-    emulator = LinkEmulator(target, delay=delay, jitter=jitter, loss=loss, seed=seed)
-    operator = OperatorLink(emulator.address, key=key, insecure=insecure, skeleton="arm")
-    conn.send("ready")
-    start = conn.recv()  # the recording's t = 0 on CLOCK_MONOTONIC, set once this process is up
-    step = float(np.median(np.diff(rec.times))) if len(rec.times) > 1 else 0.02
-    pre = np.arange(-preroll_s, 0.0, step) if preroll_s > 0 else np.zeros(0)
-    times = np.concatenate([pre, rec.times])
-    poses = np.concatenate([np.repeat(rec.keypoints[:1], len(pre), axis=0), rec.keypoints])
-    try:
-        for t, kp in zip(times, poses):
-            wait = start + t - time.monotonic()
-            if wait > 0 and conn.poll(wait):
-                break  # told to stop
-            operator.send_frame(kp.astype(np.float32), time.monotonic())
-        conn.poll(None)  # keep answering pings until the robot side is done
-    finally:
-        conn.send({"emulator": emulator.stats(), "operator": operator.stats()})
-        operator.close()
-        emulator.close()
-
-
 class Session:
     def __init__(self, opts: RunOptions):
         self.opts = opts
@@ -215,6 +109,7 @@ class Session:
         self.world_stats: dict = {}
         self.start: float | None = None
         self.pipelines: list[Pipeline] = []
+        self._reference: Reference | None = None
         self.key = self._key()  # checked before any model loads
         if opts.listen and opts.insecure and not opts.allow_insecure_remote and not opts.bind.startswith("127.") and opts.bind not in ("localhost", "::1"):
             raise ConfigError(f"--insecure with --bind {opts.bind}: anyone on that network could move the arm; bind 127.0.0.1, "
@@ -240,10 +135,16 @@ class Session:
         sys.stderr.flush()
 
     def _on_frame(self, ev) -> None:
-        if self.history.add(ev.t_capture, np.asarray(ev.data)):
-            self.last_arrival = ev.t_arrival
+        if self.receive(ev.t_capture, np.asarray(ev.data), ev.t_arrival):
             for p in self.pipelines:
                 p.runner.notify()
+
+    def receive(self, t_capture: float, keypoints: np.ndarray, t_arrival: float) -> bool:
+        """An operator frame reached the robot: into the history (False: refused, e.g. older than the newest)."""
+        if not self.history.add(t_capture, keypoints):
+            return False
+        self.last_arrival = t_arrival
+        return True
 
     def _truth_frames(self, t_last: float, horizon: int, rate_hz: float) -> np.ndarray:
         """The oracle's forecast: the recording's arm_lie frames at t_last + k / rate, k = 1..horizon."""
@@ -314,7 +215,7 @@ class Session:
                 # would on another machine; CLOCK_MONOTONIC is shared, so `start` means the same there.
                 ctx = mp.get_context("spawn")
                 op_conn, child = ctx.Pipe()
-                operator_side = ctx.Process(target=_operator_side, daemon=True, name="operator", args=(
+                operator_side = ctx.Process(target=play_operator, daemon=True, name="operator", args=(
                     child, opts.source, opts.source_rate, self.link.address, key, opts.insecure,
                     opts.latency, opts.jitter, opts.loss, opts.seed, opts.preroll_s))
                 operator_side.start()
@@ -383,52 +284,29 @@ class Session:
             return False
         return not (self.demo and now - self.start > self.opts.duration)
 
-    def _scorer(self) -> Scorer:
-        reference = make_retargeter(self.cfg)
-        side = self.cfg.retarget.arm
-        wrist = SIDES[side][2]
-        duration = self.rec.duration_s
+    def reference(self) -> Reference:
+        """IK of every recording frame up to the run's duration (built once; a sweep hands one in through ``opts``)."""
+        if self._reference is None:
+            rec = self.rec
+            keep = rec.times <= self.opts.duration + 0.5
+            keep[: 2] = True
+            clip = type(rec)(rec.name, rec.times[keep], rec.keypoints[keep])
+            self._reference = Reference(clip, make_retargeter(self.cfg), self.cfg.retarget.arm)
+        return self._reference
 
-        def ref(t: float):
-            rt = t - (self.start or 0.0)
-            if self.start is None or rt < 0 or rt > duration:
-                return None
-            return reference.retarget(side_keypoints(torso_keypoints(self.rec.at(rt)), side), side)
+    def _scorer(self, **kw) -> Scorer:
+        ref = self.reference()
+
+        def joints(t: float):
+            return None if self.start is None else ref.joints(t - self.start)
 
         def true_wrist(t: float):
-            rt = t - (self.start or 0.0)
-            if self.start is None or rt < 0 or rt > duration:
-                return None
-            return torso_keypoints(self.rec.at(rt))[wrist]
+            return None if self.start is None else ref.wrist(t - self.start)
 
-        return Scorer(self.ring, ref, self.pipelines[0].ee, true_wrist, self.opts.warmup_s)
+        return Scorer(self.ring, joints, self.pipelines[0].ee, true_wrist, self.opts.warmup_s, dt=1.0 / self.rate, **kw)
 
     def _start_monitor(self, stop: threading.Event, start: float) -> threading.Thread | None:
-        if not self.opts.progress:
-            return None
-        tty = sys.stderr.isatty()
-
-        def show() -> None:
-            last_line = -1e9
-            while not stop.wait(0.5):
-                el = time.monotonic() - start
-                states = " ".join(f"{p.name}:{p.safety.state.value}" for p in self.pipelines)
-                lat = self.link.latency() * 1000 if self.link else float("nan")
-                clock = f"starting in {-el:3.1f} s" if el < 0 else f"{el:5.1f}/{self.opts.duration:.0f} s"
-                problem = self.link.auth_problem()
-                line = f"  {clock}  latency {lat:5.0f} ms  frames {self.link.stats().get('accepted', 0):5d}  {states}" + (f"  [{problem}]" if problem else "")
-                if tty:
-                    sys.stderr.write(f"\r{line}   ")
-                elif time.monotonic() - last_line >= 5.0:  # a log file gets a line every 5 s, no carriage returns
-                    sys.stderr.write(line + "\n")
-                    last_line = time.monotonic()
-                sys.stderr.flush()
-            if tty:
-                sys.stderr.write("\n")
-
-        th = threading.Thread(target=show, name="progress", daemon=True)
-        th.start()
-        return th
+        return start_progress(self, stop, start) if self.opts.progress else None
 
     # --- results ------------------------------------------------------------------------
     def _summary(self, timing: LoopTiming) -> dict:
@@ -499,44 +377,7 @@ class Session:
             true_w = self.scorer.true_wrist(ts) if np.isfinite(ts) else None
         row = [f"{ring.t[i]:.6f}", f"{ring.latency[i]:.4f}"] + fmt(ref) + fmt(true_w if true_w is not None else np.full(3, np.nan))
         for k, p in enumerate(self.pipelines):
-            ee = p.ee(ring.q[i, k]) if p.ee is not None else np.full(3, np.nan)
+            ee = self.scorer.ee[i, k] if self.scorer is not None else (p.ee(ring.q[i, k]) if p.ee is not None else np.full(3, np.nan))
             row += [STATES[ring.state[i, k]].value] + fmt(ring.target[i, k]) + fmt(ring.cmd[i, k]) + fmt(ring.q[i, k])
             row += fmt(ring.t_sample[i, k]) + fmt(ring.wrist[i, k]) + fmt(ee)
         return row
-
-
-def format_summary(s: dict) -> str:
-    lines = [f"== teleop run summary: robot {s['robot']}, method {s['method']} =="]
-    if "source" in s:
-        lines.append(f"source: {s['source']}; emulated link {s['emulated_latency_ms']:.0f} ms +- {s['jitter_ms']:.0f} ms jitter, loss {s['loss']:.1%}; "
-                     f"{s['duration_s']:.1f} s of operator motion")
-    if s.get("latency_estimate_ms") is not None:
-        lines.append(f"estimated one-way latency: {s['latency_estimate_ms']:.0f} ms")
-    for name in ("compensated", "none"):
-        e = s.get(name)
-        if not e:
-            continue
-        if e.get("ee_rms_mm") is not None:
-            lines.append(f"{name:>12}: end-effector error RMS {e['ee_rms_mm']:6.1f} mm, p95 {e['ee_p95_mm']:6.1f} mm; joint RMS {np.degrees(e['joint_rms_rad']):5.2f} deg "
-                         f"over {e['scored_s']:.1f} s")
-            if e.get("forecast_wrist_rms_mm") is not None:
-                lines.append(f"{'':>12}  forecast wrist error at the sampled instant RMS {e['forecast_wrist_rms_mm']:6.1f} mm, p95 {e['forecast_wrist_p95_mm']:6.1f} mm")
-        if e.get("predict_p50_ms") is not None:
-            lines.append(f"{'':>12}  prediction {e['predict_p50_ms']:.2f} ms p50, {e['predict_p99_ms']:.2f} ms p99 over {e['predictions']} frames"
-                         + (f"; {e['forecast_errors']} rejected forecasts held" if e.get("forecast_errors") else "")
-                         + (f"; predictor restarted {e['predictor_restarts']}x" if e.get("predictor_restarts") else ""))
-    if "ee_rms_reduction_pct" in s:
-        lines.append(f"compensation reduces end-effector RMS error by {s['ee_rms_reduction_pct']:.1f}%")
-    loop = s.get("loop", {})
-    if loop:
-        lines.append(f"control loop {s['control_rate_hz']:.0f} Hz: period p50 {loop['period_p50_ms']:.3f} ms, p99 {loop['period_p99_ms']:.3f} ms, "
-                     f"jitter std {loop['jitter_std_ms']:.3f} ms, compute p99 {loop['compute_p99_ms']:.2f} ms, overruns {loop['overruns']}")
-    link = s.get("link", {})
-    if link:
-        dropped = {k: v for k, v in link.items() if k.startswith("drop_") and v}
-        lines.append(f"link: {link.get('accepted', 0)} frames accepted, {link.get('dropped', 0)} dropped {dropped if dropped else ''}")
-    for note in s.get("notes", []):
-        lines.append(f"note: {note}")
-    for problem in s.get("problems", []):
-        lines.append(f"PROBLEM: {problem}")
-    return "\n".join(lines)

@@ -3,24 +3,33 @@
 :class:`SimulatedSession` is a :class:`~stlie.runtime.session.Session` whose clock is a
 number it advances itself. The recording's frames go through a model of the network (delay,
 jitter, loss, as ``sim.link_emulator`` applies them), arrive at the history at their arrival
-time, and each arrival runs the predictor once, as the live predictor thread does on every
-new frame; then every control period runs the session's own tick (sampling, retargeting,
-safety) and the MuJoCo arm follows on the simulated clock. Scoring, the per-tick log and the
-summary are the session's. What it leaves out: UDP and authentication (the link has its own
-tests), the clock-offset estimator (the latency is the configured one, as a converged
-estimate would give) and the predictor's compute time (its forecast is ready at the arrival
-instant; measured 1-3 ms in the live loop, a tenth of a 50 Hz frame interval).
+time (``Session.receive``, the live link's own entry), and each arrival runs the predictor
+once, as the live predictor thread does on every new frame; then every control period runs
+the session's own tick (``Session._tick``: sampling, retargeting, safety) and the MuJoCo arm
+follows on the simulated clock. Scoring, the per-tick log and the summary are the session's.
+What it leaves out: UDP and authentication (the link has its own tests), the clock-offset
+estimator (the latency is the configured one, as a converged estimate would give) and the
+predictor's compute time (its forecast is ready at the arrival instant; measured 1-3 ms in
+the live loop, a tenth of a 50 Hz frame interval).
 
-Deterministic for a seed, and faster than real time: a 25 s recording with two arms and a
-learned forecaster takes a few seconds of CPU however loaded the machine is.
+Any robot config with a MuJoCo model can be simulated, hardware ones included; a UR arm's
+servoJ smoothing (a first-order filter of ``backend.lookahead_time``) is applied to its
+commands, as its controller does.
+
+Several methods can run side by side on one received stream (``methods``), plus the floor
+arm (``floor=True``): the same arm driven by the recording itself at zero latency.
+Deterministic for a seed, and faster than real time.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 
 from robots.backends.sim import SimRobot
 from stlie.runtime.control_loop import LoopTiming
+from stlie.runtime.pipeline import FixedRunner, recording_trajectory
 from stlie.runtime.session import RunOptions, Session
 from stlie.runtime.ticklog import TickConsumer, TickRing
 
@@ -29,6 +38,7 @@ def link_arrivals(capture_t: np.ndarray, delay: float, jitter: float, loss: floa
     """Arrival times of frames sent at ``capture_t`` over a link with normal jitter (clipped at 0) and i.i.d. loss.
 
     Returns (arrival times, kept mask). Reordering follows from the jitter, as on the emulator.
+    The noise depends on the seed only, so runs at different delays see the same frames in the same order.
     """
     rng = np.random.default_rng(seed)
     d = np.maximum(delay + jitter * rng.standard_normal(len(capture_t)), 0.0)
@@ -36,41 +46,113 @@ def link_arrivals(capture_t: np.ndarray, delay: float, jitter: float, loss: floa
     return capture_t + d, kept
 
 
-class SimulatedSession(Session):
-    """``Session.run`` on a simulated clock (demo mode only: it needs the recording)."""
+class CachedForecaster:
+    """A forecaster memoised per input window: runs of one recording and seed at other latencies share its work.
 
-    def __init__(self, opts: RunOptions):
+    The link noise depends on the seed only, so those runs see the same windows; only the
+    horizon differs. Valid because every registered method's ``h``-frame forecast is the first
+    ``h`` frames of a longer one (``tests/test_sweep.py`` checks it); a request longer than
+    the stored forecast recomputes and replaces it.
+    """
+
+    def __init__(self, forecaster, store: dict):
+        self.forecaster = forecaster
+        self.store = store
+        self.name, self.min_window, self.max_horizon = forecaster.name, forecaster.min_window, forecaster.max_horizon
+        self.predictor = getattr(forecaster, "predictor", forecaster)
+        self.hits = 0
+
+    def forecast(self, kp: np.ndarray, horizon: int, t_last: float | None = None):
+        key = (self.name, kp.shape, kp.tobytes(), t_last if getattr(self.predictor, "needs_time", False) else None)
+        got = self.store.get(key)
+        if got is not None and self._covers(got, horizon):
+            self.hits += 1
+        else:
+            got = self.store[key] = self.forecaster.forecast(kp, horizon, t_last)
+        frames, lengths, fell_back, failed = got
+        return (frames if frames is None else frames[: horizon + 1]), lengths, fell_back, failed
+
+    def _covers(self, got: tuple, horizon: int) -> bool:
+        frames, _, fell_back, failed = got
+        if frames is None or fell_back or failed or getattr(self.predictor, "holds", False):
+            return True  # a held frame: the same at every horizon
+        return len(frames) >= horizon + 1
+
+    def restart(self) -> None:
+        self.forecaster.restart()
+
+    def close(self) -> None:
+        self.forecaster.close()
+
+
+class SimulatedSession(Session):
+    """``Session.run`` on a simulated clock (demo mode only: it needs the recording).
+
+    Args:
+        opts: as for the live run (``listen`` must be unset).
+        methods: pipelines to run side by side, each named by its method; default: the live
+            run's ``compensated`` (opts.method) and, with ``opts.compare``, its ``none`` twin.
+        floor: add the ``floor`` pipeline (the recording itself at zero latency).
+        reference: a prebuilt :class:`~stlie.runtime.scoring.Reference` for this recording and robot.
+        forecast_cache: a dict shared by runs of the same recording and seed at other latencies.
+        floor_ee: end effector of a floor run at a tick time (``floor_lookup``), scored against.
+        keep_ee: keep every tick's end effectors (``self.scorer.kept``).
+    """
+
+    def __init__(self, opts: RunOptions, methods: Sequence[str] | None = None, floor: bool = False, reference=None,
+                 forecast_cache: dict | None = None, floor_ee=None, keep_ee: bool = False):
         if opts.listen is not None:
             raise ValueError("a simulated run plays a recording; it cannot listen for a remote operator")
         opts.predictor_process = False  # forecasts are computed at their frame's arrival instant, in this process
         opts.progress = False
         super().__init__(opts)
         self.now = 0.0
+        self.methods = list(methods) if methods is not None else None
+        self.floor = floor
+        self._reference = reference
+        self.forecast_cache = forecast_cache
+        self.floor_ee = floor_ee
+        self.keep_ee = keep_ee
 
-    def _make_robots(self):
-        clock = lambda: self.now  # noqa: E731
-        # Any robot with a MuJoCo model is simulated here, hardware configs included.
+    def _robot(self) -> SimRobot:
         if not self.cfg.model:
             from stlie.errors import ConfigError
 
             raise ConfigError(f"robot '{self.cfg.name}' has no MuJoCo model to simulate; use a robot config with `model:`")
-        make = lambda: SimRobot(self.cfg, clock=clock)  # noqa: E731
-        robots = [("compensated" if self.opts.method != "none" else "none", self.opts.method, make())]
+        tau = float(self.cfg.backend.get("lookahead_time", 0.0)) if self.cfg.type == "ur" else 0.0
+        return SimRobot(self.cfg, clock=lambda: self.now, response_tau=tau)
+
+    def _make_robots(self):
+        if self.methods is not None:
+            return [(m, m, self._robot()) for m in self.methods]
+        robots = [("compensated" if self.opts.method != "none" else "none", self.opts.method, self._robot())]
         if self.opts.compare and self.opts.method != "none":
-            robots.append(("none", "none", make()))
+            robots.append(("none", "none", self._robot()))
         return robots
 
     def _pipeline(self, name, method, robot):
         p = super()._pipeline(name, method, robot)
         p.runner.clock = lambda: self.now
+        if self.forecast_cache is not None:
+            p.runner.forecaster = CachedForecaster(p.runner.forecaster, self.forecast_cache)
+        return p
+
+    def _floor_pipeline(self, robot):
+        p = super()._pipeline("floor", "none", robot)
+        p.runner = FixedRunner(recording_trajectory(self.rec, self.start))
         return p
 
     def run(self) -> dict:
         opts = self.opts
         robots = self._make_robots()
+        self.start = 0.5 + opts.preroll_s  # as the live run: half a second, then the pre-roll
         self.pipelines = [self._pipeline(name, method, robot) for name, method, robot in robots]
+        if self.floor:
+            robot = self._robot()
+            robots.append(("floor", "floor", robot))
+            self.pipelines.append(self._floor_pipeline(robot))
         self.ring = TickRing([p.name for p in self.pipelines], len(self.cfg.joint_names), capacity=int(self.rate * 10) + 64)
-        self.scorer = self._scorer()
+        self.scorer = self._scorer(floor_ee=self.floor_ee, keep_ee=self.keep_ee)
         self.consumer = TickConsumer(self.ring, self.scorer, opts.log, self._log_header, self._log_row)  # drained inline
         self.timing = LoopTiming(self.rate)
         self.fault = None
@@ -80,7 +162,6 @@ class SimulatedSession(Session):
         pre = np.arange(-opts.preroll_s, 0.0, step) if opts.preroll_s > 0 else np.zeros(0)
         times = np.concatenate([pre, rec.times])
         poses = np.concatenate([np.repeat(rec.keypoints[:1], len(pre), axis=0), rec.keypoints])
-        self.start = 0.5 + opts.preroll_s  # as the live run: half a second, then the pre-roll
         keep = times <= opts.duration + 1e-9
         capture = self.start + times[keep]
         poses = poses[keep]
@@ -97,8 +178,7 @@ class SimulatedSession(Session):
                 while k < n_frames and arrival[order[k]] <= self.now:
                     i = order[k]
                     k += 1
-                    if self.history.add(float(capture[i]), poses[i]):
-                        self.last_arrival = float(arrival[i])
+                    if self.receive(float(capture[i]), poses[i], float(arrival[i])):
                         saved, self.now = self.now, float(arrival[i])  # the predictor runs at the frame's arrival
                         for p in self.pipelines:
                             p.runner.step()
@@ -119,3 +199,18 @@ class SimulatedSession(Session):
             self.summary = self._summary(self.timing)
             self.summary["clock"] = "simulated"
         return self.summary
+
+
+def floor_lookup(kept: list, rate_hz: float, index: int = 0):
+    """End effector of pipeline ``index`` at a tick time, from a run's ``scorer.kept`` (ticks on the same grid)."""
+    t = np.array([k[0] for k in kept])
+    ee = np.stack([k[2][index] for k in kept]) if kept else np.zeros((0, 3))
+    t0 = t[0] if len(t) else 0.0
+
+    def at(time_s: float):
+        i = int(round((time_s - t0) * rate_hz))
+        if 0 <= i < len(t) and abs(t[i] - time_s) < 0.5 / rate_hz and np.all(np.isfinite(ee[i])):
+            return ee[i]
+        return None
+
+    return at

@@ -50,6 +50,7 @@ class Trajectory:
     method: str = "none"
     created: float = 0.0  #: robot time the prediction was published
     held: bool = False  #: a fallback: the forecast failed or was rejected, so the last good frame is held
+    keypoints: np.ndarray | None = None  #: (H+1, 6, 3) torso-frame keypoints per frame, where known exactly (a recording)
 
     @property
     def t_end(self) -> float:

@@ -1,0 +1,291 @@
+"""Latency sweep in robot space: the live loop's own code on a simulated clock, per source, latency and method.
+
+For every source: the scoring reference (IK of every recording frame) and one floor run (the
+arm driven by the recording itself at zero latency, under the same limits). Then, for every
+latency, one :class:`~stlie.runtime.simulated.SimulatedSession` runs every method side by side
+on the same received stream, scored against the reference and the floor arm. Forecasts are
+shared between the latencies of one source (same seed: same windows, only the horizon differs).
+
+Efficiency = (none - method) / (none - floor) on end-effector RMS: the share of the latency
+error a method removes (1 = all of it, 0 = none, negative = it makes things worse).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from stlie.errors import ConfigError, DataError
+
+#: the summary keys a sweep reports per method, as lists over latencies
+METRICS = ("ee_rms_mm", "ee_rms_ci95_mm", "ee_p95_mm", "efficiency", "joint_rms_rad", "jerk", "forecast_wrist_rms_mm",
+           "ee_vs_floor_rms_mm", "scored_s")
+RECORDING_SUFFIXES = (".npz", ".txt", ".txt.gz", ".gz")
+
+
+@dataclass
+class SweepSpec:
+    sources: list[str | None] = field(default_factory=lambda: [None])  #: files (None: the bundled motion)
+    latencies_ms: list[float] = field(default_factory=lambda: [float(x) for x in range(0, 1001, 100)])
+    methods: list[str] = field(default_factory=lambda: ["none", "constant_velocity", "dctmlp"])
+    robot: str = "sim"
+    jitter_s: float = 0.01
+    loss: float = 0.0
+    seed: int = 0
+    duration_s: float = 60.0  #: at most this much of each recording
+    source_rate: float = 30.0
+    checkpoint: str | None = None
+    workers: int = 1
+    timeseries_latency_ms: float | None = None  #: latency of the hand-path figure (default: nearest 200 ms)
+
+
+def parse_latencies(text: str) -> list[float]:
+    """'start:stop:step' (inclusive, ms) or a comma list -> sorted unique latencies in ms."""
+    text = str(text).strip()
+    try:
+        if ":" in text:
+            parts = [float(x) for x in text.split(":")]
+            if len(parts) != 3:
+                raise ValueError
+            a, b, step = parts
+            if step <= 0:
+                raise ConfigError(f"--latencies {text}: the step must be positive")
+            values = list(np.arange(a, b + step * 1e-6, step)) if b >= a else []
+        else:
+            values = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError(f"--latencies {text!r}: give start:stop:step in ms (e.g. 0:1000:50) or a comma list (e.g. 50,100,200)") from None
+    if not values:
+        raise ConfigError(f"--latencies {text!r} gives no latency; check start <= stop")
+    if any(not np.isfinite(v) or v < 0 or v > 5000 for v in values):
+        raise ConfigError(f"--latencies {text!r}: latencies must lie in 0..5000 ms")
+    return sorted({round(float(v), 6) for v in values})
+
+
+def expand_sources(items: list[str] | None) -> list[str | None]:
+    """Files and folders (every recording inside, sorted) -> files; none -> the bundled motion."""
+    if not items:
+        return [None]
+    out: list[str | None] = []
+    for item in items:
+        if item == "bundled":
+            out.append(None)
+            continue
+        p = Path(item)
+        if p.is_dir():
+            found = sorted(f for f in p.rglob("*") if f.is_file() and f.name.endswith(RECORDING_SUFFIXES))
+            if not found:
+                raise DataError(f"--source {p}: the folder holds no recording (.npz, .txt, .txt.gz)")
+            out += [str(f) for f in found]
+        elif p.is_file():
+            out.append(str(p))
+        else:
+            raise DataError(f"--source {p} does not exist; pass recording files or folders of them, or omit --source for the bundled motion")
+    return out
+
+
+def _options(spec: SweepSpec, source: str | None, latency_s: float, duration: float):
+    from stlie.runtime.session import RunOptions
+
+    return RunOptions(robot=spec.robot, method="none", checkpoint=spec.checkpoint, latency=latency_s, jitter=spec.jitter_s,
+                      loss=spec.loss, source=source, source_rate=spec.source_rate, duration=duration, compare=False,
+                      progress=False, seed=spec.seed, strict=False)
+
+
+def prepare_source(spec: SweepSpec, source: str | None) -> dict:
+    """The source's reference and its floor run (zero latency, no jitter, the recording itself)."""
+    from stlie.runtime.simulated import SimulatedSession
+
+    opts = _options(spec, source, 0.0, spec.duration_s)
+    opts.jitter = 0.0
+    s = SimulatedSession(opts, methods=[], floor=True, keep_ee=True)
+    summary = s.run()
+    kept = s.scorer.kept
+    return {"name": s.rec.name, "duration_s": s.opts.duration, "reference": s.reference(), "floor": summary["floor"],
+            "floor_t": np.array([k[0] for k in kept]), "floor_ee": np.stack([k[2][0] for k in kept])}
+
+
+_CACHE: dict = {}  #: per worker process: source index -> forecast store (kept for the source being worked on)
+
+
+def run_point(spec: SweepSpec, methods: list[str], src: int, source: str | None, prepared: dict, latency_ms: float,
+              keep_series: bool) -> dict:
+    """Every method at one latency on one source; the summary entries and, if asked, the hand paths."""
+    from stlie.runtime.simulated import SimulatedSession
+
+    if src not in _CACHE:
+        _CACHE.clear()
+        _CACHE[src] = {}
+    t, ee = prepared["floor_t"], prepared["floor_ee"]
+    rate = None
+
+    def floor_ee(tt: float):
+        i = int(round((tt - t[0]) * rate))
+        return ee[i] if 0 <= i < len(t) and abs(t[i] - tt) < 0.5 / rate else None
+
+    s = SimulatedSession(_options(spec, source, latency_ms / 1000.0, prepared["duration_s"]), methods=methods,
+                         reference=prepared["reference"], forecast_cache=_CACHE[src], floor_ee=floor_ee, keep_ee=keep_series)
+    rate = s.rate
+    summary = s.run()
+    out = {"methods": {m: summary[m] for m in methods}, "fault": summary.get("fault")}
+    if keep_series:
+        kept = s.scorer.kept
+        out["series"] = {"t": np.array([k[0] for k in kept]), "ideal": np.stack([k[1] if k[1] is not None else np.full(3, np.nan) for k in kept]),
+                         "ee": {m: np.stack([k[2][i] for k in kept]) for i, m in enumerate(methods)}}
+    return out
+
+
+def _point_task(args):
+    return args[2], args[5], run_point(*args)
+
+
+def _prepare_task(args):
+    spec, i, source = args
+    return i, prepare_source(spec, source)
+
+
+def _efficiency(none: float | None, method: float | None, floor: float | None) -> float | None:
+    if none is None or method is None or floor is None or none - floor < 1.0:  # under 1 mm of latency error: nothing to remove
+        return None
+    return (none - method) / (none - floor)
+
+
+def _combine(values: list, cis: list | None = None) -> tuple[float | None, float | None]:
+    v = [x for x in values if x is not None]
+    if len(v) != len(values) or not v:
+        return None, None
+    mean = float(np.mean(v))
+    if cis is None or any(c is None for c in cis):
+        return mean, None
+    return mean, float(np.sqrt(np.sum(np.square(cis)))) / len(cis)
+
+
+def run_sweep(spec: SweepSpec, progress: bool = True) -> dict:
+    """Run the sweep; returns the results.json structure (plus ``series`` arrays for the figures)."""
+    from stlie import __version__
+    from stlie.models.registry import METHODS, parse_methods
+    from stlie.runtime.sources import load_source
+
+    methods = parse_methods(",".join(spec.methods), allow_truth=True)
+    for required in ("none", "oracle"):  # efficiency needs none; every report shows the ceiling
+        if required not in methods:
+            methods = ([required] + methods) if required == "none" else methods + [required]
+    from robots.config import load_robot_config
+
+    cfg = load_robot_config(spec.robot)
+    if not cfg.model:
+        raise ConfigError(f"robot '{cfg.name}' has no MuJoCo model, so it cannot be simulated; pick a robot config with `model:`")
+    names = []
+    for source in spec.sources:  # unreadable data fails here, before any work
+        rec = load_source(source, spec.source_rate)
+        names.append(rec.name)
+    if len(set(names)) != len(names):
+        names = [f"{n} [{i + 1}]" for i, n in enumerate(names)]
+    lat_series = spec.timeseries_latency_ms
+    if lat_series is None:
+        lat_series = min(spec.latencies_ms, key=lambda x: abs(x - 200.0))
+    t0 = time.perf_counter()
+    workers = max(1, int(spec.workers))
+    bar = _bar(len(spec.sources) * (1 + len(spec.latencies_ms)), progress)
+    prepared: dict[int, dict] = {}
+    points: dict[tuple[int, float], dict] = {}
+    prep_tasks = [(spec, i, s) for i, s in enumerate(spec.sources)]
+    pool = None
+    try:
+        if workers > 1:
+            import multiprocessing as mp
+
+            pool = mp.get_context("spawn").Pool(workers, initializer=_worker_init)
+            results = pool.imap_unordered(_prepare_task, prep_tasks)
+        else:
+            results = map(_prepare_task, prep_tasks)
+        for i, p in results:
+            prepared[i] = p
+            bar.update(1)
+        tasks = [(spec, methods, i, s, prepared[i], lat, lat == lat_series and i == 0)
+                 for i, s in enumerate(spec.sources) for lat in sorted(spec.latencies_ms, reverse=True)]  # longest first fills the cache
+        results = pool.imap(_point_task, tasks) if pool is not None else map(_point_task, tasks)
+        for i, lat, r in results:
+            points[(i, lat)] = r
+            bar.update(1)
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.close()
+            pool.join()
+    elapsed = time.perf_counter() - t0
+    lats = list(spec.latencies_ms)
+    per_source: dict = {}
+    faults = []
+    for i, name in enumerate(names):
+        floor = prepared[i]["floor"].get("ee_rms_mm")
+        entry: dict = {"floor_ee_rms_mm": floor, "floor_ee_p95_mm": prepared[i]["floor"].get("ee_p95_mm"),
+                       "duration_s": prepared[i]["duration_s"], "methods": {}}
+        for m in methods:
+            rows = [points[(i, lat)]["methods"][m] for lat in lats]
+            e: dict = {k: [r.get(k) for r in rows] for k in ("ee_rms_mm", "ee_rms_ci95_mm", "ee_p95_mm", "joint_rms_rad",
+                                                            "forecast_wrist_rms_mm", "ee_vs_floor_rms_mm", "scored_s")}
+            e["jerk"] = [r.get("jerk_rms") for r in rows]
+            none_rows = [points[(i, lat)]["methods"]["none"] for lat in lats]
+            e["efficiency"] = [_efficiency(n.get("ee_rms_mm"), r.get("ee_rms_mm"), floor) for n, r in zip(none_rows, rows)]
+            entry["methods"][m] = e
+        per_source[name] = entry
+        faults += [f"{name} at {lat:g} ms: {points[(i, lat)]['fault']}" for lat in lats if points[(i, lat)].get("fault")]
+    agg: dict = {}
+    floors = [per_source[n]["floor_ee_rms_mm"] for n in names]
+    floor_mean = _combine(floors)[0]
+    for m in methods:
+        e: dict = {k: [] for k in METRICS}
+        for j in range(len(lats)):
+            col = [per_source[n]["methods"][m] for n in names]
+            mean, ci = _combine([c["ee_rms_mm"][j] for c in col], [c["ee_rms_ci95_mm"][j] for c in col])
+            e["ee_rms_mm"].append(mean)
+            e["ee_rms_ci95_mm"].append(ci)
+            for k in ("ee_p95_mm", "joint_rms_rad", "jerk", "forecast_wrist_rms_mm", "ee_vs_floor_rms_mm", "scored_s"):
+                e[k].append(_combine([c[k][j] for c in col])[0])
+        agg[m] = e
+    for m in methods:
+        agg[m]["efficiency"] = [_efficiency(n, v, floor_mean) for n, v in zip(agg["none"]["ee_rms_mm"], agg[m]["ee_rms_mm"])]
+    series = None
+    for (i, lat), r in points.items():
+        if "series" in r:
+            series = {"source": names[i], "latency_ms": lat, **r["series"]}
+    return {
+        "version": __version__, "robot": cfg.name, "control_rate_hz": cfg.control_rate_hz, "sources": names,
+        "seed": spec.seed, "jitter_ms": spec.jitter_s * 1000.0, "loss": spec.loss, "latencies_ms": lats,
+        "method_labels": {m: METHODS[m].label for m in methods}, "methods": agg, "floor_ee_rms_mm": floor_mean,
+        "per_source": per_source, "faults": faults, "elapsed_s": elapsed, "workers": workers, "machine": machine(),
+        "series": series,
+    }
+
+
+def _worker_init() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def machine() -> str:
+    import platform
+
+    return f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.python_implementation()} {platform.python_version()}"
+
+
+class _NoBar:
+    def update(self, n: int) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _bar(total: int, show: bool):
+    if not show:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="sweep", unit="run")

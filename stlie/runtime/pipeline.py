@@ -1,0 +1,141 @@
+"""One robot driven by one forecast: sample -> retarget -> safety -> command, on any clock.
+
+The live loop (``stlie.runtime.session``) and the simulated-clock runs behind ``teleop sweep``
+(``stlie.runtime.simulated``) both tick a :class:`Pipeline`; neither has a stage of its own.
+
+Retargeting runs on the forecast's frames, not on every control tick: the frames around the
+sampled instant are retargeted once per forecast (lazily, in time order, so the IK stays
+warm-started along the path) and the tick interpolates their joint angles. At 500 Hz on a UR
+that is ~60 IK solves a second instead of 500 (measured 1.3 ms each on the build machine),
+and between two frames 40 ms apart joint-space and bone-space interpolation differ by well
+under a millimetre at the hand.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robots.safety import SafetyLayer, SafetyState
+from stlie.features import arm_lie_to_torso_keypoints
+from stlie.representation import torso_frame
+from stlie.runtime.trajectory import Trajectory, side_keypoints
+from stlie.skeleton import ARM, arm_keypoints_with_root
+
+
+def torso_keypoints(world_kp: np.ndarray) -> np.ndarray:
+    """(6, 3) z-up world keypoints -> the same in the operator's torso frame."""
+    pts = arm_keypoints_with_root(world_kp)
+    return torso_frame(ARM, pts).to_local(pts)[1:]
+
+
+class FixedRunner:
+    """A runner whose forecast is one fixed trajectory: the recording itself (the zero-latency floor arm)."""
+
+    def __init__(self, traj: Trajectory):
+        self.latest = traj
+        self.method = traj.method
+        self.failed = None
+        self.predict_s: list[float] = []
+        self.horizons: list[int] = []
+        self.predictions = self.fallbacks = self.errors = self.restarts = 0
+        self.clock = None
+
+    def step(self):
+        return self.latest
+
+    def notify(self) -> None:
+        pass
+
+    def start(self) -> "FixedRunner":
+        return self
+
+    def stop(self) -> None:
+        pass
+
+
+@dataclass
+class Pipeline:
+    """One robot driven by one predictor runner."""
+
+    name: str
+    runner: object  #: PredictorRunner (or FixedRunner): ``latest`` is the newest Trajectory
+    robot: object
+    retargeter: object
+    safety: SafetyLayer
+    side: str
+    lead_s: float
+    ee: object = None  #: q -> end-effector position, for scoring
+    #: time constant with which the step between consecutive forecasts fades out, s (0: switch at once;
+    #: any fade delays the newest observation too: 10 ms cost 4-5% of end-effector error, simulated clock)
+    smooth_s: float = 0.0
+    beyond: int = 0  #: ticks that sampled past the end of their forecast (then held its last frame)
+    tracking_ticks: int = 0
+    last_sample: tuple | None = None  #: (robot time sampled, (6, 3) torso-frame keypoints) of this tick
+    _traj: Trajectory | None = None
+    _frames: dict = field(default_factory=dict)  #: frame index -> (joints, keypoints) of the followed forecast
+    _shown: np.ndarray | None = None  #: joint target of the previous tick
+    _offset: np.ndarray | None = None  #: joint step from the new forecast to what was shown at the switch
+    _offset_t: float = 0.0
+
+    def _frame(self, traj: Trajectory, k: int) -> tuple[np.ndarray, np.ndarray]:
+        got = self._frames.get(k)
+        if got is None:
+            kp = traj.keypoints[k] if traj.keypoints is not None else arm_lie_to_torso_keypoints(traj.frames[k], traj.lengths)
+            got = self._frames[k] = (self.retargeter.retarget(side_keypoints(kp, self.side), self.side), kp)
+        return got
+
+    def target(self, now: float) -> np.ndarray | None:
+        """Joint target for the instant this tick's command lands (now + lead), or None before any forecast."""
+        traj = self.runner.latest
+        if traj is None:
+            return None
+        t = now + self.lead_s
+        last = len(traj.frames) - 1
+        x = (t - traj.t0) * traj.rate_hz
+        if last > 0 and x > last + 1e-9:
+            self.beyond += 1
+        x = min(max(x, 0.0), float(last))
+        k = min(int(math.floor(x)), max(last - 1, 0))
+        a = x - k
+        switched = traj is not self._traj
+        if switched:
+            self._traj, self._frames = traj, {}
+        q, kp = self._frame(traj, k)
+        if last > 0 and a > 0.0:
+            q1, kp1 = self._frame(traj, k + 1)
+            q, kp = q + a * (q1 - q), kp + a * (kp1 - kp)
+        if self.smooth_s > 0:
+            if switched:
+                self._offset = None if self._shown is None or last == 0 else self._shown - q
+                self._offset_t = now
+            if self._offset is not None:
+                q = q + self._offset * math.exp(-max(now - self._offset_t, 0.0) / self.smooth_s)
+        self._shown = q
+        self.last_sample = (t, kp)
+        return q
+
+    def tick(self, now: float, data_age: float) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+        """One control period: (target or None, command sent, joints measured before it)."""
+        target = self.target(now)
+        current = self.robot.read_state().position
+        cmd = self.safety.step(target, now, data_age, current)
+        self.tracking_ticks += self.safety.state == SafetyState.TRACKING
+        self.robot.command_positions(cmd)
+        return target, cmd, current
+
+
+def recording_trajectory(rec, start: float) -> Trajectory:
+    """The whole recording as one 'forecast' on the robot clock (recording t = 0 at ``start``): the floor arm's input.
+
+    Its keypoints are the recording's own (torso frame), so the floor follows exactly the pose the scoring reference uses.
+    """
+    from stlie.features import keypoints_to_arm_lie
+
+    step = float(np.median(np.diff(rec.times))) if len(rec.times) > 1 else 0.02
+    world = np.stack([rec.at(t) for t in np.arange(0.0, rec.duration_s + 1e-9, step)])
+    frames, lengths, _ = keypoints_to_arm_lie(world)
+    kp = np.stack([torso_keypoints(w) for w in world])
+    return Trajectory(start, 1.0 / step, frames, np.median(lengths, axis=0), "floor", keypoints=kp)
