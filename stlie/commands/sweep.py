@@ -58,16 +58,14 @@ def main(args: argparse.Namespace) -> int:
                      loss=args.loss, seed=args.seed, duration_s=args.duration, source_rate=args.source_rate, checkpoint=args.checkpoint,
                      workers=args.workers)
     if args.video:
-        from stlie.evaluation.sweep_video import check_video
+        from stlie.evaluation.arm_video import check_video
 
         check_video()  # no GL or no encoder: said before the sweep, not after
     results = run_sweep(spec)
     out = Path(args.out)
     files = write_report(results, out)
     if args.video:
-        from stlie.evaluation.sweep_video import render_video
-
-        files.append(render_video(results, spec, out / "arms.mp4"))
+        files.append(_video(results, spec, out / "arms.mp4"))
     header, rows = headline(results)
     print(" | ".join(header))
     for r in rows:
@@ -76,3 +74,19 @@ def main(args: argparse.Namespace) -> int:
         print(f"fault: {f}")
     print(f"{results['elapsed_s']:.0f} s; wrote " + ", ".join(str(f) for f in files))
     return 1 if results.get("faults") else 0
+
+
+def _video(results: dict, spec, path: Path) -> str:
+    """The compensated arm, the uncompensated arm and the ideal pose side by side, at the hand-path figure's latency."""
+    from robots.config import load_robot_config
+    from stlie.evaluation.arm_video import render_arms
+    from stlie.models.registry import DEFAULT_METHOD
+
+    s = results["series"]
+    q = s["video_q"]
+    shown = [m for m in q if m not in ("ideal", "none", "oracle")]
+    method = DEFAULT_METHOD if DEFAULT_METHOD in shown else (shown[0] if shown else "oracle")
+    cfg = load_robot_config(spec.robot)
+    tracks = {k: q[k] for k in ("ideal", "none", method) if k in q}
+    labels = {method: f"{results['method_labels'].get(method, method)} (compensated, {s['latency_ms']:.0f} ms)"}
+    return render_arms(cfg.model, cfg.joint_names, s["video_t"], tracks, path, labels=labels)

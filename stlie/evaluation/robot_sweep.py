@@ -128,14 +128,16 @@ def run_point(spec: SweepSpec, methods: list[str], src: int, source: str | None,
         return ee[i] if 0 <= i < len(t) and abs(t[i] - tt) < 0.5 / rate else None
 
     s = SimulatedSession(_options(spec, source, latency_ms / 1000.0, prepared["duration_s"]), methods=methods,
-                         reference=prepared["reference"], forecast_cache=_CACHE[src], floor_ee=floor_ee, keep_ee=keep_series)
+                         reference=prepared["reference"], forecast_cache=_CACHE[src], floor_ee=floor_ee, keep_ee=keep_series,
+                         record_joints=keep_series)
     rate = s.rate
     summary = s.run()
     out = {"methods": {m: summary[m] for m in methods}, "fault": summary.get("fault")}
     if keep_series:
         kept = s.scorer.kept
         out["series"] = {"t": np.array([k[0] for k in kept]), "ideal": np.stack([k[1] if k[1] is not None else np.full(3, np.nan) for k in kept]),
-                         "ee": {m: np.stack([k[2][i] for k in kept]) for i, m in enumerate(methods)}}
+                         "ee": {m: np.stack([k[2][i] for k in kept]) for i, m in enumerate(methods)},
+                         "video_t": np.asarray(s.recorder.t), "video_q": s.recorder.tracks()}
     return out
 
 

@@ -83,6 +83,7 @@ class RunOptions:
     #: error on the bundled motion and on a CMU take, on the simulated clock)
     smooth_s: float = 0.0
     strict: bool = True  #: a run that never tracked, scored too little or overran heavily reports problems (exit 1)
+    record: str | None = None  #: write an MP4 of the arms (and, in a demo, the ideal pose) here at the end
 
 
 class Session:
@@ -111,6 +112,10 @@ class Session:
         self.pipelines: list[Pipeline] = []
         self._reference: Reference | None = None
         self.key = self._key()  # checked before any model loads
+        if opts.record:
+            from stlie.evaluation.arm_video import check_video
+
+            check_video()  # no encoder or no offscreen GL: said now, not after the run
         if opts.listen and opts.insecure and not opts.allow_insecure_remote and not opts.bind.startswith("127.") and opts.bind not in ("localhost", "::1"):
             raise ConfigError(f"--insecure with --bind {opts.bind}: anyone on that network could move the arm; bind 127.0.0.1, "
                               "use a key (STLIE_LINK_KEY), or pass --allow-insecure-remote if you mean it")
@@ -191,7 +196,7 @@ class Session:
         self.pipelines = [self._pipeline(name, method, robot) for name, method, robot in robots]
         self.ring = TickRing([p.name for p in self.pipelines], len(self.cfg.joint_names), capacity=int(self.rate * 10) + 64)
         self.scorer = self._scorer() if self.demo else None
-        self.consumer = TickConsumer(self.ring, self.scorer, opts.log, self._log_header, self._log_row).start()
+        self.consumer = TickConsumer(self.ring, self._consume_ticks(), opts.log, self._log_header, self._log_row).start()
         stop = threading.Event()
         operator_side = op_conn = None
         monitor = None
@@ -257,7 +262,37 @@ class Session:
                     print(f"warning: disconnect failed: {exc}", file=sys.stderr)
             self.consumer.close()
             self.summary = self._summary(self.timing)
+            self._render()
         return self.summary
+
+    def _consume_ticks(self):
+        """What reads the finished ticks besides the log: the scorer and, with ``record``, the joint recorder."""
+        self.recorder = None
+        if self.opts.record or getattr(self, "record_joints", False):
+            from stlie.evaluation.arm_video import JointRecorder
+
+            ref = self.scorer.reference if self.scorer is not None else None
+            self.recorder = JointRecorder([p.name for p in self.pipelines], ref)
+        parts = [c for c in (self.scorer, self.recorder) if c is not None]
+        if not parts:
+            return None
+
+        def consume(ring, idx):
+            for c in parts:
+                c(ring, idx)
+
+        return consume
+
+    def _render(self) -> None:
+        if not self.opts.record or self.recorder is None or not self.recorder.t:
+            return
+        from stlie.evaluation.arm_video import render_arms
+
+        try:
+            path = render_arms(self.cfg.model, self.cfg.joint_names, np.asarray(self.recorder.t), self.recorder.tracks(), self.opts.record)
+            self.summary["video"] = path
+        except Exception as exc:  # noqa: BLE001 - a failed video must not lose the run's summary
+            self.summary["notes"].append(f"video {self.opts.record} not written: {exc}")
 
     def _tick(self, now: float) -> bool:
         """One control period for every pipeline, recorded in the ring; False ends the run."""

@@ -97,10 +97,11 @@ class SimulatedSession(Session):
         forecast_cache: a dict shared by runs of the same recording and seed at other latencies.
         floor_ee: end effector of a floor run at a tick time (``floor_lookup``), scored against.
         keep_ee: keep every tick's end effectors (``self.scorer.kept``).
+        record_joints: keep every pipeline's joints at 30 fps (``self.recorder``), for a video.
     """
 
     def __init__(self, opts: RunOptions, methods: Sequence[str] | None = None, floor: bool = False, reference=None,
-                 forecast_cache: dict | None = None, floor_ee=None, keep_ee: bool = False):
+                 forecast_cache: dict | None = None, floor_ee=None, keep_ee: bool = False, record_joints: bool = False):
         if opts.listen is not None:
             raise ValueError("a simulated run plays a recording; it cannot listen for a remote operator")
         opts.predictor_process = False  # forecasts are computed at their frame's arrival instant, in this process
@@ -113,6 +114,7 @@ class SimulatedSession(Session):
         self.forecast_cache = forecast_cache
         self.floor_ee = floor_ee
         self.keep_ee = keep_ee
+        self.record_joints = record_joints  #: keep joints at 30 fps (``self.recorder``), for a video
 
     def _robot(self) -> SimRobot:
         if not self.cfg.model:
@@ -153,7 +155,7 @@ class SimulatedSession(Session):
             self.pipelines.append(self._floor_pipeline(robot))
         self.ring = TickRing([p.name for p in self.pipelines], len(self.cfg.joint_names), capacity=int(self.rate * 10) + 64)
         self.scorer = self._scorer(floor_ee=self.floor_ee, keep_ee=self.keep_ee)
-        self.consumer = TickConsumer(self.ring, self.scorer, opts.log, self._log_header, self._log_row)  # drained inline
+        self.consumer = TickConsumer(self.ring, self._consume_ticks(), opts.log, self._log_header, self._log_row)  # drained inline
         self.timing = LoopTiming(self.rate)
         self.fault = None
         self.history.clock = lambda: self.now
@@ -198,6 +200,7 @@ class SimulatedSession(Session):
             self.consumer.close()
             self.summary = self._summary(self.timing)
             self.summary["clock"] = "simulated"
+            self._render()
         return self.summary
 
 
