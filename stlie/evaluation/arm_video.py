@@ -57,17 +57,30 @@ class JointRecorder:
         return out
 
 
-def _gl() -> None:
-    os.environ.setdefault("MUJOCO_GL", "egl")
+def _in_fresh_process(fn, *args):
+    """Run ``fn(*args)`` in a new interpreter: MuJoCo picks its GL backend (MUJOCO_GL) once, at import,
+    and this process may already have imported it with an on-screen one."""
+    import multiprocessing as mp
+
+    os.environ.setdefault("MUJOCO_GL", "egl")  # inherited by the child; offscreen, no display needed
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(1) as pool:
+        ok, value = pool.apply(_call, (fn, args))
+    if not ok:
+        raise ConfigError(value)
+    return value
 
 
-def check_video() -> None:
-    """Raise a ConfigError naming what is missing (encoder or offscreen GL) for a video."""
+def _call(fn, args):
     try:
-        import av  # noqa: F401
-    except ImportError:
-        raise ConfigError("a video needs PyAV: pip install 'stlie-teleop[video]' (or pip install av)") from None
-    _gl()
+        return True, fn(*args)
+    except ConfigError as exc:
+        return False, str(exc)
+    except Exception as exc:  # noqa: BLE001 - reported to the parent as a named error
+        return False, f"{type(exc).__name__}: {exc}"
+
+
+def _probe_gl() -> None:
     import mujoco
 
     try:
@@ -80,13 +93,26 @@ def check_video() -> None:
                           "install EGL (Debian: libegl1) or OSMesa (libosmesa6 and MUJOCO_GL=osmesa), or drop --video/--record") from None
 
 
+def check_video() -> None:
+    """Raise a ConfigError naming what is missing (encoder or offscreen GL) for a video."""
+    try:
+        import av  # noqa: F401
+    except ImportError:
+        raise ConfigError("a video needs PyAV: pip install 'stlie-teleop[video]' (or pip install av)") from None
+    _in_fresh_process(_probe_gl)
+
+
 LABELS = {"ideal": "ideal (true pose, no latency)", "none": "no compensation (delayed)"}
 
 
 def render_arms(model_name: str, joint_names: list[str], times: np.ndarray, tracks: dict[str, np.ndarray], path, fps: float = 30.0,
                 size: tuple[int, int] = (360, 300), labels: dict[str, str] | None = None) -> str:
     """Write an MP4 with one panel per track (same camera), each the arm at those joints; returns the path."""
-    check_video()
+    return _in_fresh_process(_render, model_name, joint_names, np.asarray(times), {k: np.asarray(v) for k, v in tracks.items()},
+                             str(path), fps, size, labels)
+
+
+def _render(model_name, joint_names, times, tracks, path, fps, size, labels) -> str:
     import av
     import mujoco
     from PIL import Image, ImageDraw

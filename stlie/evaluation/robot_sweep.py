@@ -46,19 +46,20 @@ class SweepSpec:
 def parse_latencies(text: str) -> list[float]:
     """'start:stop:step' (inclusive, ms) or a comma list -> sorted unique latencies in ms."""
     text = str(text).strip()
+    usage = f"--latencies {text!r}: give start:stop:step in ms (e.g. 0:1000:50) or a comma list (e.g. 50,100,200)"
     try:
-        if ":" in text:
-            parts = [float(x) for x in text.split(":")]
-            if len(parts) != 3:
-                raise ValueError
-            a, b, step = parts
-            if step <= 0:
-                raise ConfigError(f"--latencies {text}: the step must be positive")
-            values = list(np.arange(a, b + step * 1e-6, step)) if b >= a else []
-        else:
-            values = [float(x) for x in text.split(",") if x.strip()]
+        parts = [float(x) for x in (text.split(":") if ":" in text else text.split(",")) if x.strip()]
     except ValueError:
-        raise ConfigError(f"--latencies {text!r}: give start:stop:step in ms (e.g. 0:1000:50) or a comma list (e.g. 50,100,200)") from None
+        raise ConfigError(usage) from None
+    if ":" in text:
+        if len(parts) != 3:
+            raise ConfigError(usage)
+        a, b, step = parts
+        if step <= 0:
+            raise ConfigError(f"--latencies {text}: the step must be positive")
+        values = list(np.arange(a, b + step * 1e-6, step)) if b >= a else []
+    else:
+        values = parts
     if not values:
         raise ConfigError(f"--latencies {text!r} gives no latency; check start <= stop")
     if any(not np.isfinite(v) or v < 0 or v > 5000 for v in values):

@@ -183,6 +183,16 @@ class Session:
             robots.append(("none", "none", make_robot(self.cfg, realtime=self.opts.realtime_sim)))
         return robots
 
+    def setup(self, robots, extra: list[Pipeline] = (), **score) -> TickConsumer:
+        """Pipelines for ``robots`` (name, method, robot) plus ``extra``, the tick ring, the scorer and the tick consumer."""
+        self.pipelines = [self._pipeline(name, method, robot) for name, method, robot in robots] + list(extra)
+        self.ring = TickRing([p.name for p in self.pipelines], len(self.cfg.joint_names), capacity=int(self.rate * 10) + 64)
+        self.scorer = self._scorer(**score) if self.demo else None
+        self.consumer = TickConsumer(self.ring, self._consume_ticks(), self.opts.log, self._log_header, self._log_row)
+        self.timing = LoopTiming(self.rate)
+        self.fault = None
+        return self.consumer
+
     # --- run ----------------------------------------------------------------------------
     def run(self) -> dict:
         """Run until the duration passes or a fault stops it; the summary (and log) are written on every exit path."""
@@ -193,15 +203,10 @@ class Session:
         opts = self.opts
         key = self.key
         robots = self._make_robots()
-        self.pipelines = [self._pipeline(name, method, robot) for name, method, robot in robots]
-        self.ring = TickRing([p.name for p in self.pipelines], len(self.cfg.joint_names), capacity=int(self.rate * 10) + 64)
-        self.scorer = self._scorer() if self.demo else None
-        self.consumer = TickConsumer(self.ring, self._consume_ticks(), opts.log, self._log_header, self._log_row).start()
+        self.setup(robots).start()
         stop = threading.Event()
         operator_side = op_conn = None
         monitor = None
-        self.timing = LoopTiming(self.rate)
-        self.fault: str | None = None
         switch = sys.getswitchinterval()
         # The predictor thread holds the GIL between torch ops; switch threads every 1 ms
         # (default 5 ms) so the control loop is never kept waiting a whole period.

@@ -108,6 +108,7 @@ class SimulatedSession(Session):
         opts.progress = False
         super().__init__(opts)
         self.now = 0.0
+        self.history.clock = lambda: self.now
         self.methods = list(methods) if methods is not None else None
         self.floor = floor
         self._reference = reference
@@ -145,63 +146,72 @@ class SimulatedSession(Session):
         return p
 
     def run(self) -> dict:
-        opts = self.opts
         robots = self._make_robots()
-        self.start = 0.5 + opts.preroll_s  # as the live run: half a second, then the pre-roll
-        self.pipelines = [self._pipeline(name, method, robot) for name, method, robot in robots]
+        self.start = 0.5 + self.opts.preroll_s  # as the live run: half a second, then the pre-roll
+        extra = []
         if self.floor:
             robot = self._robot()
             robots.append(("floor", "floor", robot))
-            self.pipelines.append(self._floor_pipeline(robot))
-        self.ring = TickRing([p.name for p in self.pipelines], len(self.cfg.joint_names), capacity=int(self.rate * 10) + 64)
-        self.scorer = self._scorer(floor_ee=self.floor_ee, keep_ee=self.keep_ee)
-        self.consumer = TickConsumer(self.ring, self._consume_ticks(), opts.log, self._log_header, self._log_row)  # drained inline
-        self.timing = LoopTiming(self.rate)
-        self.fault = None
-        self.history.clock = lambda: self.now
-        rec = self.rec
-        step = float(np.median(np.diff(rec.times))) if len(rec.times) > 1 else 0.02
-        pre = np.arange(-opts.preroll_s, 0.0, step) if opts.preroll_s > 0 else np.zeros(0)
-        times = np.concatenate([pre, rec.times])
-        poses = np.concatenate([np.repeat(rec.keypoints[:1], len(pre), axis=0), rec.keypoints])
-        keep = times <= opts.duration + 1e-9
-        capture = self.start + times[keep]
-        poses = poses[keep]
-        arrival, kept = link_arrivals(capture, opts.latency, opts.jitter, opts.loss, opts.seed)
-        order = [i for i in np.argsort(arrival, kind="stable") if kept[i]]
-        dt = 1.0 / self.rate
-        k, n_frames = 0, len(order)
+            extra.append(self._floor_pipeline(robot))
+        self.setup([r for r in robots if r[0] != "floor"], extra, floor_ee=self.floor_ee, keep_ee=self.keep_ee)
         try:
-            for robot in (r for _, _, r in robots):
-                robot.connect()
-            tick = 0
-            while True:
-                self.now = tick * dt
-                while k < n_frames and arrival[order[k]] <= self.now:
-                    i = order[k]
-                    k += 1
-                    if self.receive(float(capture[i]), poses[i], float(arrival[i])):
-                        saved, self.now = self.now, float(arrival[i])  # the predictor runs at the frame's arrival
-                        for p in self.pipelines:
-                            p.runner.step()
-                        self.now = saved
-                self.timing.record(self.now, 0.0)
-                if not self._tick(self.now):
-                    break
-                if tick % 256 == 0:
-                    self.consumer.drain()
-                tick += 1
-        except BaseException as exc:
-            self.fault = self.fault or f"{type(exc).__name__}: {exc}"
-            raise
+            drive(self, [r for _, _, r in robots], lambda t: setattr(self, "now", t))
         finally:
-            for _, _, robot in robots:
-                robot.disconnect()
-            self.consumer.close()
-            self.summary = self._summary(self.timing)
             self.summary["clock"] = "simulated"
-            self._render()
         return self.summary
+
+
+def drive(session: Session, robots: list, set_now) -> dict:
+    """Play ``session``'s recording on a simulated clock through its own receive, predictor steps and tick.
+
+    ``session`` is set up (``Session.setup``) and its clocks read the time ``set_now`` sets; its
+    robots must follow that clock (sim robots on it, or stepping one control period per command).
+    The summary is written on every exit path, as the live run does.
+    """
+    opts = session.opts
+    rec = session.rec
+    step = float(np.median(np.diff(rec.times))) if len(rec.times) > 1 else 0.02
+    pre = np.arange(-opts.preroll_s, 0.0, step) if opts.preroll_s > 0 else np.zeros(0)
+    times = np.concatenate([pre, rec.times])
+    poses = np.concatenate([np.repeat(rec.keypoints[:1], len(pre), axis=0), rec.keypoints])
+    keep = times <= opts.duration + 1e-9
+    capture = session.start + times[keep]
+    poses = poses[keep]
+    arrival, kept = link_arrivals(capture, opts.latency, opts.jitter, opts.loss, opts.seed)
+    order = [i for i in np.argsort(arrival, kind="stable") if kept[i]]
+    dt = 1.0 / session.rate
+    k, n_frames = 0, len(order)
+    try:
+        for robot in robots:
+            robot.connect()
+        tick = 0
+        while True:
+            now = tick * dt
+            set_now(now)
+            while k < n_frames and arrival[order[k]] <= now:
+                i = order[k]
+                k += 1
+                if session.receive(float(capture[i]), poses[i], float(arrival[i])):
+                    set_now(float(arrival[i]))  # the predictor runs at the frame's arrival
+                    for p in session.pipelines:
+                        p.runner.step()
+                    set_now(now)
+            session.timing.record(now, 0.0)
+            if not session._tick(now):
+                break
+            if tick % 256 == 0:
+                session.consumer.drain()
+            tick += 1
+    except BaseException as exc:
+        session.fault = session.fault or f"{type(exc).__name__}: {exc}"
+        raise
+    finally:
+        for robot in robots:
+            robot.disconnect()
+        session.consumer.close()
+        session.summary = session._summary(session.timing)
+        session._render()
+    return session.summary
 
 
 def floor_lookup(kept: list, rate_hz: float, index: int = 0):
