@@ -60,7 +60,7 @@ class IKRetargeter:
         *,
         iterations: int = 3,
         cold_iterations: int = 60,
-        tolerance: float = 1e-4,
+        tolerance: float = 5e-4,
         posture_cost: float = 1e-2,
         orientation_cost: float = 0.5,
         damping: float = 1e-5,
@@ -71,7 +71,9 @@ class IKRetargeter:
             config: robot; uses ``model``, ``joint_names``, limits, ``home`` and ``retarget``.
             iterations: QP iterations per call when warm (previous solution as the start).
             cold_iterations: iterations for the first call after construction or reset.
-            tolerance: stop iterating once the position error is below this (m).
+            tolerance: stop iterating once the position error is below this (m). The posture task
+                holds a warm solve ~0.2 mm off its target (measured), so a tighter one runs every
+                solve to ``iterations``; 0.5 mm is far below what the hand can feel.
             posture_cost: weight of the pull toward ``home`` (per rad, against 1 per m of position).
             orientation_cost: weight of orientation error (per rad) when orientation is tracked.
             damping: Levenberg-Marquardt damping of the QP.

@@ -50,7 +50,7 @@ def reject_non_finite(target: np.ndarray | None, n: int) -> np.ndarray | None:
     t = np.asarray(target, dtype=float)
     if t.shape != (n,):
         raise SafetyError(f"safety layer: target must have shape ({n},), got {t.shape}")
-    return t if np.all(np.isfinite(t)) else None
+    return t if np.isfinite(t).all() else None
 
 
 def clamp_to_limits(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -61,7 +61,7 @@ def clamp_to_limits(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.n
 def limit_velocity(q: np.ndarray, prev: np.ndarray, max_velocity: np.ndarray, dt: float) -> np.ndarray:
     """Limit the move from ``prev`` so no joint exceeds ``max_velocity`` (rad/s) over ``dt``."""
     step = max_velocity * dt
-    return prev + np.clip(q - prev, -step, step)
+    return prev + np.minimum(np.maximum(q - prev, -step), step)
 
 
 def braking_speed(distance: np.ndarray, max_acceleration: np.ndarray, dt: float) -> np.ndarray:
@@ -71,6 +71,9 @@ def braking_speed(distance: np.ndarray, max_acceleration: np.ndarray, dt: float)
     """
     d = np.maximum(distance, 0.0)
     a = np.asarray(max_acceleration, dtype=float)
+    if np.isfinite(a).all():  # the usual case, without the error-state context (this runs twice a tick)
+        adt = a * dt
+        return adt * (np.sqrt(1.0 + 2.0 * d / (adt * dt)) - 1.0)
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
         v = a * dt * (np.sqrt(1.0 + 2.0 * d / (a * dt * dt)) - 1.0)
     return np.where(np.isinf(a), np.inf, v)
@@ -101,7 +104,7 @@ def limit_acceleration(
 
 def limit_step(q: np.ndarray, prev: np.ndarray, max_step: float) -> np.ndarray:
     """Limit every joint's change from ``prev`` to ``max_step`` rad (one tick)."""
-    return prev + np.clip(q - prev, -max_step, max_step)
+    return prev + np.minimum(np.maximum(q - prev, -max_step), max_step)
 
 
 def brake(prev: np.ndarray, prev_velocity: np.ndarray, max_acceleration: np.ndarray, dt: float) -> np.ndarray:
@@ -187,6 +190,7 @@ class SafetyLayer:
         self._prev_box_dist = 0.0
         self._goal: np.ndarray | None = None
         self._last_goal: np.ndarray | None = None
+        self._goal_velocity = np.zeros(self.n)
         self.counters = dict.fromkeys(
             ("non_finite", "no_target", "joint_limit", "velocity", "acceleration", "step", "workspace",
              "startup", "holding", "stopped"), 0
@@ -264,6 +268,7 @@ class SafetyLayer:
         self._count("joint_limit", t, clamped)
         self._goal = clamped
         last, self._last_goal = self._last_goal, clamped
+        self._goal_velocity = np.zeros(self.n) if last is None else np.clip((clamped - last) / self.dt, -self.max_velocity, self.max_velocity)
         if self._state == SafetyState.STARTUP:
             # Close the gap at startup_speed relative to the target, slowing so it arrives without
             # overshoot. Following the target's own motion (capped at startup_speed, so a jumpy target
@@ -282,8 +287,26 @@ class SafetyLayer:
             return approach(base, clamped, max(speed, 1e-9), self.dt)
         return clamped
 
+    def _approach(self, q: np.ndarray) -> np.ndarray:
+        """Head for the target no faster than the speed from which it can still stop on it, plus the target's own speed.
+
+        Without this the acceleration clamp overshoots every target that stops or turns (it notices
+        too late), and a target oscillating faster than the arm can turn drives a limit cycle: a UR5e
+        at 10 rad/s^2 swung 0.4 rad past its targets on generated motion (floor error 104 mm, 60 s run).
+        """
+        e = q - self._prev
+        v = self._goal_velocity + np.sign(e) * braking_speed(np.abs(e), self.max_acceleration, self.dt)
+        capped = np.minimum(np.maximum(v, -self.max_velocity), self.max_velocity)
+        self._count("velocity", v, capped)  # the velocity limit acts here now; limit_velocity below is the backstop
+        v = capped
+        step = v * self.dt
+        # never step past a target this tick (the braking speed already allows for its motion)
+        return self._prev + np.where(np.abs(step) > np.abs(e) + np.abs(self._goal_velocity) * self.dt, e, step)
+
     def _limit(self, q: np.ndarray) -> np.ndarray:
         assert self._prev is not None
+        if self._state == SafetyState.TRACKING:
+            q = self._approach(q)
         v = limit_velocity(q, self._prev, self.max_velocity, self.dt)
         self._count("velocity", q, v)
         a = limit_acceleration(v, self._prev, self._vel, self.max_acceleration, self.dt, self.lower, self.upper)
@@ -337,5 +360,5 @@ class SafetyLayer:
         self._startup_since = None
 
     def _count(self, key: str, before: np.ndarray, after: np.ndarray) -> None:
-        if np.any(np.abs(after - before) > FIRED_EPS):
+        if (np.abs(after - before) > FIRED_EPS).any():
             self.counters[key] += 1

@@ -60,7 +60,15 @@ class _Ops:
         if self.torch:
             a, b = torch.broadcast_tensors(a, b)
             return torch.linalg.cross(a, b, dim=-1)
-        return np.cross(a, b)
+        # Written out: np.cross's generic broadcasting costs ~40 us a call, and this runs per bone per frame.
+        a, b = np.broadcast_arrays(a, b)
+        out = np.empty(a.shape, dtype=np.result_type(a, b))
+        a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+        b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+        out[..., 0] = a1 * b2 - a2 * b1
+        out[..., 1] = a2 * b0 - a0 * b2
+        out[..., 2] = a0 * b1 - a1 * b0
+        return out
 
     def stack(self, xs, axis):
         return torch.stack(xs, dim=axis) if self.torch else np.stack(xs, axis=axis)
@@ -242,6 +250,8 @@ def min_rotation(u: Array, v: Array) -> Array:
     # angle / |u x v| with angle = atan2(|u x v|, u . v); near 0 it is (1 - n^2 / (3 c^2)) / c.
     scale = o.where(parallel, (1 - n2 / (3 * cs * cs)) / cs, o.atan2(n, c) / n)
     w = scale[..., None] * x
+    if not o.torch and not degenerate.any():
+        return w  # the usual case: no antiparallel bone, so no fallback axis to build
     pi = torch.pi if o.torch else np.pi
     return o.where(degenerate[..., None], pi * _perpendicular(u, o), w)
 

@@ -127,7 +127,7 @@ class SimRobot(RobotBase):
         n = len(self.config.joint_names)
         if q.shape != (n,):
             raise SafetyError(f"robot '{self.config.name}': command must have shape ({n},), got {q.shape}")
-        if not np.all(np.isfinite(q)):
+        if not np.isfinite(q).all():
             raise SafetyError(f"robot '{self.config.name}': refusing non-finite command {q}")
         over = np.flatnonzero((q < self._lower - LIMIT_TOLERANCE) | (q > self._upper + LIMIT_TOLERANCE))
         if over.size:

@@ -122,16 +122,14 @@ def run_point(spec: SweepSpec, methods: list[str], src: int, source: str | None,
         _CACHE.clear()
         _CACHE[src] = {}
     t, ee = prepared["floor_t"], prepared["floor_ee"]
-    rate = None
 
-    def floor_ee(tt: float):
-        i = int(round((tt - t[0]) * rate))
-        return ee[i] if 0 <= i < len(t) and abs(t[i] - tt) < 0.5 / rate else None
+    def floor_ee(tt: float):  # the floor arm at the same scored tick (same clock grid, same stride)
+        i = int(np.searchsorted(t, tt - 1e-6))
+        return ee[i] if i < len(t) and abs(t[i] - tt) < 1e-6 else None
 
     s = SimulatedSession(_options(spec, source, latency_ms / 1000.0, prepared["duration_s"]), methods=methods,
                          reference=prepared["reference"], forecast_cache=_CACHE[src], floor_ee=floor_ee, keep_ee=keep_series,
                          record_joints=keep_series)
-    rate = s.rate
     summary = s.run()
     out = {"methods": {m: summary[m] for m in methods}, "fault": summary.get("fault")}
     if keep_series:

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from stlie.errors import PoseError
-from stlie.features import keypoints_to_arm_lie
+from stlie.features import arm_lie_to_torso_keypoints, keypoints_to_arm_lie
 from stlie.runtime.history import HistoryBuffer
 from stlie.runtime.trajectory import Trajectory
 
@@ -247,7 +247,8 @@ class PredictorRunner:
         prev = self.latest
         if prev is None:
             return None
-        return Trajectory(prev.t0, self.rate, prev.frames[:1], prev.lengths, self.method, created=self.clock(), held=True)
+        return Trajectory(prev.t0, self.rate, prev.frames[:1], prev.lengths, self.method, created=self.clock(), held=True,
+                          keypoints=None if prev.keypoints is None else prev.keypoints[:1])
 
     def step(self) -> Trajectory | None:
         """Build one prediction from the current history (also usable without the thread)."""
@@ -273,7 +274,9 @@ class PredictorRunner:
         if traj_frames is None:  # the window itself could not be read: hold the last good frame
             self.latest = self._hold(t_last)
             return self.latest
-        traj = Trajectory(t_last, self.rate, traj_frames, lengths, self.method, created=self.clock(), held=failed)
+        # Positions of every frame in one vectorised pass, here in the predictor thread, not per tick in the control loop.
+        kp = arm_lie_to_torso_keypoints(traj_frames, lengths)
+        traj = Trajectory(t_last, self.rate, traj_frames, lengths, self.method, created=self.clock(), held=failed, keypoints=kp)
         self.latest = traj
         return traj
 

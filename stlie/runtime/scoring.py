@@ -1,6 +1,7 @@
 """Streaming scores of a demo run: how far each arm is from where the true operator motion puts it.
 
-For every tick after the arm first tracks (plus a warm-up), per pipeline:
+For every tick after the arm first tracks (plus a warm-up; errors on every tick at ~100 Hz, so a
+500 Hz arm is scored on every fifth), per pipeline:
 
 * end-effector error: FK of the measured joints against FK of the joints the *true* operator
   pose retargets to at that instant (what a user feels: robot space, same arm, same limits);
@@ -48,6 +49,13 @@ class ErrorStat:
         self.n += len(mm)
         self.sum_sq += float((mm**2).sum())
         np.add.at(self.hist, np.minimum((mm / BIN_MM).astype(int), BINS - 1), 1)
+
+    def add1(self, mm: float) -> None:
+        """One finite value (the per-tick path: no array round trip)."""
+        if mm == mm and mm != float("inf"):
+            self.n += 1
+            self.sum_sq += mm * mm
+            self.hist[min(int(mm / BIN_MM), BINS - 1)] += 1
 
     @property
     def rms(self) -> float | None:
@@ -116,7 +124,6 @@ class PipelineScore:
     last_scored: float | None = None
     tracking_ticks: int = 0
     ticks: int = 0
-    cmds: list = field(default_factory=list)  #: the last three tracking commands, for the jerk
 
 
 def interval95(values) -> float | None:
@@ -128,7 +135,8 @@ def interval95(values) -> float | None:
 class Scorer:
     def __init__(self, ring: TickRing, reference: Callable[[float], np.ndarray | None], fk: Callable | None,
                  true_wrist: Callable[[float], np.ndarray | None], warmup_s: float, dt: float | None = None,
-                 floor_ee: Callable[[float], np.ndarray | None] | None = None, window_s: float = 2.0, keep_ee: bool = False):
+                 floor_ee: Callable[[float], np.ndarray | None] | None = None, window_s: float = 2.0, keep_ee: bool = False,
+                 score_hz: float = 100.0):
         self.ring = ring
         self.reference = reference
         self.fk = fk
@@ -137,39 +145,56 @@ class Scorer:
         self.dt = dt
         self.floor_ee = floor_ee
         self.window_s = window_s
+        #: errors are scored every ``stride``-th tick (~score_hz); counts and jerk use every tick
+        self.stride = max(1, int(round(1.0 / (dt * score_hz)))) if dt else 1
+        self._seen = 0
+        self._carry: tuple | None = None
         self.scores = {name: PipelineScore() for name in ring.names}
         self.ref = np.full((ring.capacity, ring.n), np.nan)  #: reference joints per slot, for the log
         self.ee = np.full((ring.capacity, len(ring.names), 3), np.nan)  #: end effector per slot and pipeline
         #: with keep_ee, every tick's (time, reference ee, ee per pipeline), for plots and the floor lookup
         self.kept: list | None = [] if keep_ee else None
 
+    def _jerk(self, ring: TickRing, idx: np.ndarray) -> None:
+        """Jerk of the command over every run of four consecutive tracking ticks (vectorised over the batch)."""
+        cmd, tracking = ring.cmd[idx], ring.state[idx] == TRACKING  # (B, P, n), (B, P)
+        if self._carry is not None:
+            cmd, tracking = np.concatenate([self._carry[0], cmd]), np.concatenate([self._carry[1], tracking])
+        self._carry = (cmd[-3:], tracking[-3:])
+        if len(cmd) < 4:
+            return
+        j = (cmd[3:] - 3 * cmd[2:-1] + 3 * cmd[1:-2] - cmd[:-3]) / self.dt**3
+        ok = tracking[3:] & tracking[2:-1] & tracking[1:-2] & tracking[:-3]
+        for p, name in enumerate(ring.names):
+            s = self.scores[name]
+            jp = j[ok[:, p], p]
+            s.jerk_sum_sq += float((jp**2).sum())
+            s.jerk_n += jp.size
+
     def __call__(self, ring: TickRing, idx: np.ndarray) -> None:
-        for i in idx:
-            t = ring.t[i]
+        if self.dt:
+            self._jerk(ring, idx)
+        states = ring.state[idx]
+        for p, name in enumerate(ring.names):
+            s = self.scores[name]
+            tr = np.flatnonzero(states[:, p] == TRACKING)
+            s.ticks += len(idx)
+            s.tracking_ticks += len(tr)
+            if s.first_tracking is None and len(tr):
+                s.first_tracking = float(ring.t[idx[tr[0]]])
+        first = self._seen
+        self._seen += len(idx)
+        for i in idx[(np.arange(first, first + len(idx)) % self.stride) == 0]:  # scored at ~score_hz
+            t = float(ring.t[i])
             q_ref = self.reference(t)
             self.ref[i] = np.nan if q_ref is None else q_ref
             ref_ee = self.fk(q_ref) if (q_ref is not None and self.fk is not None) else None
             floor = self.floor_ee(t) if self.floor_ee is not None else None
             for p, name in enumerate(ring.names):
                 s = self.scores[name]
-                s.ticks += 1
                 ee = self.fk(ring.q[i, p]) if self.fk is not None else None
                 self.ee[i, p] = np.nan if ee is None else ee
-                if ring.state[i, p] != TRACKING:
-                    s.cmds.clear()
-                    continue
-                s.tracking_ticks += 1
-                if s.first_tracking is None:
-                    s.first_tracking = t
-                if self.dt:
-                    s.cmds.append(ring.cmd[i, p].copy())
-                    if len(s.cmds) == 4:
-                        c = s.cmds
-                        jerk = (c[3] - 3 * c[2] + 3 * c[1] - c[0]) / self.dt**3
-                        s.jerk_sum_sq += float((jerk**2).sum())
-                        s.jerk_n += len(jerk)
-                        del c[0]
-                if q_ref is None or t < s.first_tracking + self.warmup_s:
+                if ring.state[i, p] != TRACKING or q_ref is None or s.first_tracking is None or t < s.first_tracking + self.warmup_s:
                     continue
                 s.first_scored = t if s.first_scored is None else s.first_scored
                 s.last_scored = t
@@ -177,20 +202,20 @@ class Scorer:
                 s.joint_sum_sq += float(((q - q_ref) ** 2).sum())
                 s.joint_n += len(q)
                 if ref_ee is not None:
-                    mm = float(np.linalg.norm(ee - ref_ee) * 1000.0)
-                    s.ee.add([mm])
+                    mm = float(np.linalg.norm(ee - ref_ee)) * 1000.0
+                    s.ee.add1(mm)
                     w = s.windows.setdefault(int(t // self.window_s), [0.0, 0])
                     w[0] += mm * mm
                     w[1] += 1
                 if floor is not None and ee is not None:
-                    s.vs_floor.add([np.linalg.norm(ee - floor) * 1000.0])
+                    s.vs_floor.add1(float(np.linalg.norm(ee - floor)) * 1000.0)
                 ts = ring.t_sample[i, p]
                 if np.isfinite(ts):
                     w = self.true_wrist(ts)
                     if w is not None:
-                        s.forecast.add([np.linalg.norm(ring.wrist[i, p] - w) * 1000.0])
+                        s.forecast.add1(float(np.linalg.norm(ring.wrist[i, p] - w)) * 1000.0)
             if self.kept is not None:
-                self.kept.append((float(t), ref_ee, self.ee[i].copy()))
+                self.kept.append((t, ref_ee, self.ee[i].copy()))
 
     def window_rms(self, name: str, min_share: float = 0.5) -> list[float]:
         """RMS end-effector error (mm) of each scored window at least ``min_share`` full."""

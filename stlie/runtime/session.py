@@ -417,7 +417,7 @@ class Session:
             true_w = self.scorer.true_wrist(ts) if np.isfinite(ts) else None
         row = [f"{ring.t[i]:.6f}", f"{ring.latency[i]:.4f}"] + fmt(ref) + fmt(true_w if true_w is not None else np.full(3, np.nan))
         for k, p in enumerate(self.pipelines):
-            ee = self.scorer.ee[i, k] if self.scorer is not None else (p.ee(ring.q[i, k]) if p.ee is not None else np.full(3, np.nan))
+            ee = p.ee(ring.q[i, k]) if p.ee is not None else np.full(3, np.nan)
             row += [STATES[ring.state[i, k]].value] + fmt(ring.target[i, k]) + fmt(ring.cmd[i, k]) + fmt(ring.q[i, k])
             row += fmt(ring.t_sample[i, k]) + fmt(ring.wrist[i, k]) + fmt(ee)
         return row

@@ -95,7 +95,7 @@ class SimulatedSession(Session):
         floor: add the ``floor`` pipeline (the recording itself at zero latency).
         reference: a prebuilt :class:`~stlie.runtime.scoring.Reference` for this recording and robot.
         forecast_cache: a dict shared by runs of the same recording and seed at other latencies.
-        floor_ee: end effector of a floor run at a tick time (``floor_lookup``), scored against.
+        floor_ee: end effector of a floor run at a tick time (from a floor run's ``scorer.kept``), scored against.
         keep_ee: keep every tick's end effectors (``self.scorer.kept``).
         record_joints: keep every pipeline's joints at 30 fps (``self.recorder``), for a video.
     """
@@ -212,18 +212,3 @@ def drive(session: Session, robots: list, set_now) -> dict:
         session.summary = session._summary(session.timing)
         session._render()
     return session.summary
-
-
-def floor_lookup(kept: list, rate_hz: float, index: int = 0):
-    """End effector of pipeline ``index`` at a tick time, from a run's ``scorer.kept`` (ticks on the same grid)."""
-    t = np.array([k[0] for k in kept])
-    ee = np.stack([k[2][index] for k in kept]) if kept else np.zeros((0, 3))
-    t0 = t[0] if len(t) else 0.0
-
-    def at(time_s: float):
-        i = int(round((time_s - t0) * rate_hz))
-        if 0 <= i < len(t) and abs(t[i] - time_s) < 0.5 / rate_hz and np.all(np.isfinite(ee[i])):
-            return ee[i]
-        return None
-
-    return at

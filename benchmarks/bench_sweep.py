@@ -1,0 +1,54 @@
+"""Benchmark: `teleop sweep` speed. One minute of motion, 21 latencies (0-1000 ms), 3 methods, UR5e at 500 Hz.
+
+Target (issue 11): at most 2 minutes on the 2-core build machine. Prints a table and writes
+JSON; the oracle and the floor arm run in every sweep on top of the methods asked for.
+
+    python benchmarks/bench_sweep.py --out runs/bench/sweep.json
+    python benchmarks/bench_sweep.py --latencies 0:1000:100 --robot sim --workers 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robot", default="ur5e")
+    ap.add_argument("--latencies", default="0:1000:50")
+    ap.add_argument("--methods", default="none,constant_velocity,dctmlp")
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", default="runs/bench/sweep.json")
+    ap.add_argument("--report", help="also write the sweep's report here")
+    args = ap.parse_args()
+    from stlie.evaluation.robot_sweep import SweepSpec, machine, parse_latencies, run_sweep
+
+    spec = SweepSpec(latencies_ms=parse_latencies(args.latencies), methods=args.methods.split(","), robot=args.robot,
+                     duration_s=args.duration, workers=args.workers)
+    t0 = time.perf_counter()
+    results = run_sweep(spec, progress=sys.stderr.isatty())
+    wall = time.perf_counter() - t0
+    if args.report:
+        from stlie.evaluation.sweep_report import write_report
+
+        write_report(results, Path(args.report))
+    pipelines = len(results["methods"])
+    row = {"robot": args.robot, "control_rate_hz": results["control_rate_hz"], "motion_s": args.duration, "latencies": len(spec.latencies_ms),
+           "methods_asked": len(spec.methods), "pipelines_per_run": pipelines, "workers": args.workers, "wall_s": round(wall, 1),
+           "target_s": 120.0, "simulated_arm_s_per_wall_s": round(args.duration * len(spec.latencies_ms) * pipelines / wall, 1),
+           "machine": machine()}
+    print("| " + " | ".join(row) + " |")
+    print("|" + "---|" * len(row))
+    print("| " + " | ".join(str(v) for v in row.values()) + " |")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(row, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
