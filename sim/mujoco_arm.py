@@ -124,7 +124,7 @@ class MujocoArm:
         q = np.asarray(q, dtype=float)
         if q.shape != (self.n_joints,):
             raise RobotError(f"{what} must have shape ({self.n_joints},) for joints {self._joint_names}, got {q.shape}")
-        if not np.all(np.isfinite(q)):
+        if not np.isfinite(q).all():
             raise RobotError(f"{what} contains NaN or inf: {q}")
         return q
 
@@ -157,9 +157,8 @@ class MujocoArm:
     # ----------------------------------------------------------------- stepping
     def step(self, n: int = 1) -> None:
         """Advance the physics by ``n`` timesteps."""
-        for _ in range(int(n)):
-            mujoco.mj_step(self.model, self.data)
-        if not np.all(np.isfinite(self.data.qpos)):
+        mujoco.mj_step(self.model, self.data, nstep=int(n))
+        if not np.isfinite(self.data.qpos).all():
             raise RobotError(f"{self.model_name}: simulation diverged (non-finite joint positions)")
         self._sync_viewer()
 
@@ -196,7 +195,11 @@ class MujocoArm:
 
     def fk(self, q: Sequence[float] | np.ndarray) -> np.ndarray:
         """End-effector position (3,) at joint angles ``q``; the simulation is not disturbed."""
-        return self.fk_pose(q)[:3, 3].copy()
+        q = self._vector(q, "fk joint angles")
+        self._fk_data.qpos[:] = self.data.qpos
+        self._fk_data.qpos[self._qadr] = q
+        mujoco.mj_kinematics(self.model, self._fk_data)
+        return self._fk_data.site_xpos[self._site_id].copy()
 
     # ----------------------------------------------------------------- viewer
     def open_viewer(self) -> Any:
