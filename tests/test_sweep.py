@@ -213,3 +213,35 @@ def test_a_hardware_robot_config_is_swept_in_simulation_with_its_own_rate(tmp_pa
     assert r["robot"] == "ur5e" and r["control_rate_hz"] == 500.0
     e = r["methods"]["oracle"]
     assert e["efficiency"][0] > 0.8 and r["methods"]["none"]["ee_rms_mm"][0] > r["floor_ee_rms_mm"] + 10
+
+
+def test_a_run_can_record_its_arms_to_mp4(tmp_path):
+    """`teleop run --record`: the same renderer as the sweep's video; here on the simulated clock (same session code)."""
+    import av
+
+    from stlie.runtime.session import RunOptions
+    from stlie.runtime.simulated import SimulatedSession
+
+    out = tmp_path / "run.mp4"
+    s = SimulatedSession(RunOptions(method="constant_velocity", duration=4.0, strict=False, record=str(out)))
+    summary = s.run()
+    assert summary["video"] == str(out) and out.stat().st_size > 10_000
+    with av.open(str(out)) as c:
+        frames = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
+    h, w, _ = frames[0].shape
+    assert w == 3 * 360 and h == 300  # ideal, compensated and none side by side
+    assert abs(len(frames) - 30 * (0.5 + 2.0 + 4.0)) < 10  # 30 fps over the run
+
+
+def test_a_sweep_is_deterministic_for_a_seed_in_one_or_two_processes():
+    """Same seed: the same numbers whether latencies share one process's forecast cache or are split over two."""
+    from stlie.evaluation.robot_sweep import SweepSpec, run_sweep
+
+    def sweep(workers: int, seed: int = 0) -> dict:
+        spec = SweepSpec(latencies_ms=[100.0, 300.0], methods=["none", "constant_velocity"], duration_s=6.0, workers=workers, seed=seed,
+                         jitter_s=0.02, loss=0.05)
+        return run_sweep(spec, progress=False)["methods"]
+
+    one, two, other = sweep(1), sweep(2), sweep(1, seed=4)
+    assert one == two
+    assert one["constant_velocity"]["ee_rms_mm"] != other["constant_velocity"]["ee_rms_mm"]
