@@ -17,8 +17,18 @@ from stlie.errors import ConfigError
 
 T = TypeVar("T")
 
-#: Where the repository's ``configs/`` folder lives; ``STLIE_CONFIG_DIR`` overrides it.
-CONFIG_DIR = Path(os.environ.get("STLIE_CONFIG_DIR", Path(__file__).resolve().parent.parent / "configs"))
+def _config_dir() -> Path:
+    """``STLIE_CONFIG_DIR``; else the installed package's copy (``stlie/configs``, a wheel); else the checkout's ``configs/``."""
+    env = os.environ.get("STLIE_CONFIG_DIR")
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve().parent
+    installed, checkout = here / "configs", here.parent / "configs"
+    return installed if (installed / "robots").is_dir() else checkout
+
+
+#: The robot and model configs: shipped inside the package (pyproject maps ``configs/`` to ``stlie.configs``).
+CONFIG_DIR = _config_dir()
 
 
 _short = reprlib.Repr()
