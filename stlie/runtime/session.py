@@ -370,7 +370,8 @@ class Session:
                      "predict_p99_ms": float(np.percentile(pred, 99)) if len(pred) else None,
                      "predictions": r.predictions, "fallbacks": r.fallbacks, "forecast_errors": r.errors,
                      "predictor_restarts": r.restarts, "horizon_frames_p50": float(np.median(r.horizons)) if r.horizons else None,
-                     "sampled_beyond_prediction": p.beyond, "safety": dict(p.safety.counters), "state": p.safety.state.value}
+                     "sampled_beyond_prediction": p.beyond, "safety": dict(p.safety.counters), "state": p.safety.state.value,
+                     "tracking_ticks": p.tracking_ticks}
             if self.scorer is not None:
                 entry.update(self.scorer.summary(p.name, self.rate))
             out[p.name] = entry

@@ -1,0 +1,179 @@
+"""Frames from any tracker program: JSON lines or CSV rows, on stdin or a local UDP port.
+
+The format is documented in ``docs/operator-protocol.md``. In short, one frame per line (or per
+datagram), six arm keypoints in ``stlie.skeleton.ARM_KEYPOINTS`` order (left shoulder, elbow,
+wrist, right shoulder, elbow, wrist), metres, z up, operator facing +x:
+
+    {"t": 12.345, "keypoints": [[x, y, z], ... six of them]}
+    12.345,x1,y1,z1,...,x6,y6,z6        (CSV: 19 numbers, or 18 without the time)
+
+``t`` (optional) is the capture time in seconds on the tracker's own clock; it keeps the
+frames' spacing (a tracker that batches frames does not add jitter). It is mapped onto this
+process's clock by the smallest (arrival - t) seen, so a frame is never stamped later than it
+arrived. Without ``t`` a frame is stamped when it arrives.
+
+A line that cannot be read is skipped and counted; :class:`InputProblems` reports each reason
+with its line number at most once a second, so a misconfigured tracker is named, not silent.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stlie.errors import ConfigError
+
+N_KEYPOINTS = 6
+UP_AXES = {"z": (0.0, 0.0, 1.0), "y": (0.0, 1.0, 0.0), "-y": (0.0, -1.0, 0.0)}
+
+
+class BadLine(ValueError):
+    """A line that is not a frame; the message says why and how to fix it."""
+
+
+def parse_line(text: str, header_ok: bool = True) -> tuple[float | None, np.ndarray] | None:
+    """One line -> (sender time or None, (6, 3) keypoints), or None for a blank line, a comment or
+    (``header_ok``: before the first frame) a CSV header."""
+    text = text.strip()
+    if not text or text.startswith("#"):
+        return None
+    if text.startswith("{"):
+        try:
+            obj = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise BadLine(f"not valid JSON ({exc.msg} at column {exc.colno})") from None
+        if not isinstance(obj, dict) or "keypoints" not in obj:
+            raise BadLine('a JSON frame needs a "keypoints" list of six [x, y, z] points')
+        t = obj.get("t")
+        if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float))):
+            raise BadLine(f'"t" must be a number of seconds, got {json.dumps(t)[:40]}')
+        try:
+            kp = np.asarray(obj["keypoints"], dtype=float)
+        except (TypeError, ValueError):
+            raise BadLine('"keypoints" must be six [x, y, z] lists of numbers') from None
+    else:
+        if header_ok and (text[0].isalpha() or text[0] == "_"):
+            return None  # a CSV header
+        try:
+            values = [float(v) for v in text.replace(";", ",").split(",")]
+        except ValueError:
+            raise BadLine("a CSV row must hold 18 numbers (x, y, z of six keypoints), or 19 with the time first") from None
+        if len(values) == 3 * N_KEYPOINTS + 1:
+            t, values = values[0], values[1:]
+        elif len(values) == 3 * N_KEYPOINTS:
+            t = None
+        else:
+            raise BadLine(f"a CSV row holds {len(values)} numbers; it needs 18 (six keypoints x, y, z) or 19 (time first)")
+        kp = np.asarray(values, dtype=float)
+    if kp.size != 3 * N_KEYPOINTS:
+        raise BadLine(f"{kp.size // 3 if kp.size % 3 == 0 else kp.size} keypoint values given; a frame has exactly six [x, y, z] points "
+                      "(left shoulder, elbow, wrist, right shoulder, elbow, wrist)")
+    kp = kp.reshape(N_KEYPOINTS, 3)
+    if not np.isfinite(kp).all():
+        raise BadLine("a keypoint is NaN or infinite (the tracker lost it?); send only frames with all six keypoints")
+    if t is not None and not math.isfinite(t):
+        raise BadLine('"t" is not finite')
+    return (None if t is None else float(t)), kp
+
+
+@dataclass
+class InputProblems:
+    """Counts of skipped lines, each reason reported (with a line number) at most every ``interval_s``."""
+
+    interval_s: float = 1.0
+    write: Callable[[str], object] = sys.stderr.write
+    counts: dict[str, int] = field(default_factory=dict)
+    _last: float = -1e9
+
+    def __call__(self, line_no: int, reason: str) -> None:
+        self.counts[reason] = self.counts.get(reason, 0) + 1
+        now = time.monotonic()
+        if now - self._last >= self.interval_s:
+            self._last = now
+            self.write(f"operator input line {line_no}: {reason} (skipped; {sum(self.counts.values())} so far)\n")
+
+
+class SenderClock:
+    """Sender timestamps -> this process's clock, by the smallest (arrival - t) seen so far."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic):
+        self.clock = clock
+        self.offset: float | None = None
+
+    def __call__(self, t_sender: float | None) -> float:
+        now = self.clock()
+        if t_sender is None:
+            return now
+        d = now - t_sender
+        if self.offset is None or d < self.offset:
+            self.offset = d
+        return min(t_sender + self.offset, now)
+
+
+def _lines_stdin(stream) -> Iterator[str]:
+    for line in stream:
+        yield line
+
+
+def _lines_udp(host: str, port: int, stop: Callable[[], bool]) -> Iterator[str]:
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        raise ConfigError(f"operator input udp:{host}:{port}: listen on loopback (127.0.0.1) only; the tracker runs on this machine "
+                        "and the authenticated link carries frames between machines")
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind((host, port))
+    sock.settimeout(0.2)
+    try:
+        while not stop():
+            try:
+                data, _ = sock.recvfrom(65536)
+            except socket.timeout:
+                continue
+            for line in data.decode("utf-8", errors="replace").splitlines():
+                yield line
+    finally:
+        sock.close()
+
+
+def open_input(spec: str, stop: Callable[[], bool] = lambda: False, stdin=None) -> Iterator[str]:
+    """'-' (stdin) or 'udp:HOST:PORT' (a local UDP port) -> the lines that arrive."""
+    if spec == "-":
+        return _lines_stdin(stdin or sys.stdin)
+    if spec.startswith("udp:"):
+        host, _, port = spec[4:].rpartition(":")
+        if not port.isdigit():
+            raise ConfigError(f"operator input {spec!r}: write udp:127.0.0.1:PORT")
+        return _lines_udp(host or "127.0.0.1", int(port), stop)
+    raise ConfigError(f"operator input {spec!r}: use '-' for stdin or udp:127.0.0.1:PORT (recordings go through --source)")
+
+
+def frames(lines: Iterator[str], up: str = "z", scale: float = 1.0, problems: InputProblems | None = None,
+           clock: SenderClock | None = None) -> Iterator[tuple[float, np.ndarray]]:
+    """Readable frames -> (time on this clock, (6, 3) keypoints in metres, z up); unreadable ones are skipped and reported."""
+    from stlie.skeleton import to_z_up
+
+    if up not in UP_AXES:
+        raise ConfigError(f"--up {up!r}: choose z (z up), y (y up) or -y (y down, camera frames)")
+    problems = problems or InputProblems()
+    clock = clock or SenderClock()
+    header_ok = True
+    for n, line in enumerate(lines, 1):
+        try:
+            got = parse_line(line, header_ok)
+        except BadLine as exc:
+            problems(n, str(exc))
+            continue
+        if got is None:
+            continue
+        header_ok = False
+        t, kp = got
+        kp = kp * scale
+        if up != "z":
+            kp = to_z_up(kp, UP_AXES[up])
+        yield clock(t), kp
