@@ -388,7 +388,7 @@ def _yaml_seeds(folder: Path) -> list[Seed]:
 
 
 def _motion(seconds: float, rate_hz: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    from sim.operator_motion import generate
+    from stlie.data.generated_motion import generate
 
     m = generate(seconds, rate_hz=rate_hz, seed=seed)
     return m.times - m.times[0], m.keypoints[:, :6]
@@ -419,7 +419,7 @@ def cmu_seed(frames: int = 30, seed: int = 4) -> bytes:
 
 
 def npz_seed(seconds: float = 1.0, seed: int = 5) -> tuple[bytes, dict[str, np.ndarray]]:
-    from sim.operator_motion import generate, save_npz
+    from stlie.data.generated_motion import generate, save_npz
 
     with tempfile.TemporaryDirectory() as tmp:
         path = save_npz(generate(seconds, seed=seed), Path(tmp) / "seed.npz")

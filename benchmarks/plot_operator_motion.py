@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from sim.operator_motion import OperatorMotion, bundled_motion, elbow_flexion, generate  # noqa: E402
+from stlie.data.generated_motion import OperatorMotion, bundled_motion, elbow_flexion, generate  # noqa: E402
 
 _ARMS = {"left": (0, 1, 2), "right": (3, 4, 5)}
 _TASK_COLOURS = {"reach": "tab:blue", "pick_place": "tab:green", "wave": "tab:red", "idle": "0.8", "assist": "tab:purple"}

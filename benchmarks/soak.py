@@ -3,7 +3,7 @@
     python benchmarks/soak.py [--minutes 10] [--method none|dctmlp|...] [--latency 0.2] [--jitter 0.015]
                               [--loss 0.05] [--compare] [--out runs/bench/soak.json]
 
-Generates ``--minutes`` of operator motion (sim.operator_motion.generate, one seed, no loop seam)
+Generates ``--minutes`` of operator motion (stlie.data.generated_motion.generate, one seed, no loop seam)
 into a temporary .npz and plays it through :class:`stlie.runtime.session.Session` in demo mode:
 real UDP through the link emulator at the sim's 200 Hz. Reordering comes from the jitter: with a
 50 Hz stream (20 ms apart) and normal jitter of std 15 ms, about one frame in six overtakes the
@@ -30,7 +30,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from sim.operator_motion import generate, save_npz  # noqa: E402
+from stlie.data.generated_motion import generate, save_npz  # noqa: E402
 from stlie.runtime.session import RunOptions, Session  # noqa: E402
 
 

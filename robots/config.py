@@ -58,7 +58,7 @@ class RobotConfig:
     home: list[float]  #: rad, start pose
     control_rate_hz: float = 200.0
     actuation_lead_s: float = 0.02  #: delay from command to motion; the compensator predicts over it too
-    model: str = ""  #: MuJoCo model name in sim/assets (used by sim and IK)
+    model: str = ""  #: MuJoCo model name in robots/descriptions (used by sim and IK)
     retarget: RetargetConfig = field(default_factory=RetargetConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     backend: dict[str, Any] = field(default_factory=dict)  #: backend-specific settings (port, ids, host...)

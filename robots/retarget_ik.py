@@ -25,7 +25,7 @@ import numpy as np
 
 from robots.config import RobotConfig
 from robots.retarget_jointmap import elbow_axis, shoulder_frame, unit, validate_keypoints
-from sim.mujoco_arm import load_model
+from robots.description import load_model
 from stlie.errors import ConfigError, PoseError
 
 _MIRROR = np.array([1.0, -1.0, 1.0])
@@ -80,7 +80,7 @@ class IKRetargeter:
             solver: qpsolvers backend.
         """
         if not config.model:
-            raise ConfigError(f"robot '{config.name}': IK retargeting needs 'model:' (a MuJoCo model in sim/assets)")
+            raise ConfigError(f"robot '{config.name}': IK retargeting needs 'model:' (a MuJoCo model in robots/descriptions)")
         r = config.retarget
         for key in ("workspace_center", "workspace_min", "workspace_max", "neutral_offset"):
             if len(getattr(r, key)) != 3:

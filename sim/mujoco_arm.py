@@ -1,6 +1,6 @@
 """A position-controlled arm in MuJoCo, headless by default.
 
-Loads ``sim/assets/<name>.xml`` (primitive-geom models shipped with the project,
+Loads ``robots/descriptions/<name>.xml`` (``robots.description``: primitive-geom models shipped with the project,
 no downloads). The arm's joints are the hinge joints driven by the model's
 position actuators, in actuator order; joint names and limits are read from the
 model, so one class serves every shipped arm.
@@ -11,42 +11,13 @@ from __future__ import annotations
 import os
 import sys
 import time
-from pathlib import Path
 from typing import Any, Sequence
 
 import mujoco
 import numpy as np
 
+from robots.description import ASSET_DIR, available_models, load_model, model_path  # noqa: F401 - part of this module's API
 from stlie.errors import ConfigError, RobotError
-
-#: Folder of the shipped MJCF models.
-ASSET_DIR = Path(__file__).resolve().parent / "assets"
-
-
-def available_models() -> list[str]:
-    """Names of the shipped models (``sim/assets/*.xml``)."""
-    return sorted(p.stem for p in ASSET_DIR.glob("*.xml"))
-
-
-def model_path(name: str) -> Path:
-    """Path of model ``name``; :class:`ConfigError` listing the known models if it is missing."""
-    path = ASSET_DIR / f"{name}.xml"
-    if not name or not path.is_file():
-        raise ConfigError(
-            f"unknown MuJoCo model '{name}'; shipped models: {', '.join(available_models()) or '(none)'} "
-            f"(set 'model:' in the robot config to one of them)"
-        )
-    return path
-
-
-def load_model(name: str) -> mujoco.MjModel:
-    """Compile model ``name`` from ``sim/assets``."""
-    path = model_path(name)
-    try:
-        return mujoco.MjModel.from_xml_path(str(path))
-    except ValueError as exc:  # mujoco reports XML/compile errors as ValueError
-        raise ConfigError(f"MuJoCo could not compile {path}: {exc}") from exc
-
 
 def display_available() -> bool:
     """True where a window can be opened (macOS, Windows, or an X11/Wayland display)."""

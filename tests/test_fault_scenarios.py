@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from sim.link_emulator import LinkEmulator
-from sim.operator_motion import generate
+from stlie.data.generated_motion import generate
 from stlie.link import OperatorLink
 from stlie.runtime.session import RunOptions, Session
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from robots.config import RobotConfig, load_robot_config
-from sim.operator_motion import generate, load_npz, save_npz
+from stlie.data.generated_motion import generate, load_npz, save_npz
 from stlie.config import CONFIG_DIR
 from stlie.errors import ConfigError, DataError
 from stlie.runtime.sources import load_source
@@ -125,7 +125,7 @@ def test_a_damaged_npz_is_a_data_error(tmp_path, npz_bytes, damage):
     else:
         b[:4] = b"XXXX"
     p = write(tmp_path, "m.npz", bytes(b))
-    with pytest.raises(DataError, match=r"is not a readable \.npz file .*write it again with sim.operator_motion.save_npz"):
+    with pytest.raises(DataError, match=r"is not a readable \.npz file .*write it again with stlie.data.generated_motion.save_npz"):
         load_source(str(p))
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim.operator_motion import (FOREARM, HAND, STYLES, UPPER_ARM, bundled_motion, elbow_flexion, generate,
+from stlie.data.generated_motion import (FOREARM, HAND, STYLES, UPPER_ARM, bundled_motion, elbow_flexion, generate,
                                  load_npz, min_jerk, save_npz, two_link_ik)
 from stlie.errors import ConfigError, DataError, PoseError
 from stlie.representation import lie_to_positions, positions_to_lie

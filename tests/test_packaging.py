@@ -38,7 +38,7 @@ def test_a_built_wheel_runs_the_demo_from_an_empty_folder(tmp_path):
 
     names = zipfile.ZipFile(wheel).namelist()
     for needed in ("stlie/configs/robots/sim.yaml", "stlie/configs/models/arm_dctmlp.yaml", "stlie/checkpoints/arm_dctmlp.pt",
-                   "sim/assets/ur5e.xml"):
+                   "robots/descriptions/ur5e.xml"):
         assert needed in names, needed
     # A fresh environment with only the wheel of this project; its dependencies come from this
     # test environment's site-packages by a .pth line (not processed as a site dir, so the

@@ -145,7 +145,7 @@ def test_a_missing_key_is_refused_before_any_model_loads():
 
 
 def test_progress_in_a_log_file_has_no_carriage_returns_and_a_short_recording_is_named(tmp_path):
-    from sim.operator_motion import generate, save_npz
+    from stlie.data.generated_motion import generate, save_npz
 
     src = save_npz(generate(3.0, seed=3), tmp_path / "short.npz")
     r = subprocess.run([sys.executable, "-m", "stlie.cli", "run", "--robot", "sim", "--method", "none", "--source", str(src),

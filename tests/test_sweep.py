@@ -188,7 +188,7 @@ def test_a_small_sweep_on_real_motion_writes_a_report_that_reads_back(data_root,
 
 
 def test_forecast_only_sweep_writes_a_plot_and_errors_grow_with_latency(tmp_path):
-    from sim.operator_motion import generate, save_npz
+    from stlie.data.generated_motion import generate, save_npz
 
     src = save_npz(generate(40.0, rate_hz=50.0, seed=3), tmp_path / "take.npz")
     out = tmp_path / "report"

@@ -1,4 +1,4 @@
-# Default simulated robot: a UR5e stand-in in MuJoCo (sim/assets/ur5e.xml), driven by IK
+# Default simulated robot: a UR5e stand-in in MuJoCo (robots/descriptions/ur5e.xml), driven by IK
 # from the operator's right wrist. Joint angles are UR's DH convention, as on the controller.
 name: sim
 type: sim

@@ -1,4 +1,4 @@
-# SO-101 stand-in in MuJoCo (sim/assets/so101.xml, "new calibration": zero = middle of range),
+# SO-101 stand-in in MuJoCo (robots/descriptions/so101.xml, "new calibration": zero = middle of range),
 # driven joint by joint from the operator's right arm angles (robots/retarget_jointmap.py).
 # The robot's upper arm points up where the operator's hangs down: operator neutral pose
 # (arm down, elbow 90 deg, forearm forward) -> robot upper arm vertical, forearm and hand horizontal.

@@ -1,7 +1,7 @@
 # SO-101 follower arm (TheRobotStudio / Hugging Face): six Feetech STS3215 servos on one bus (the
 # Waveshare/Feetech USB board), driven joint by joint from the operator's right arm angles, with the
 # same joint conventions, limits and joint map as its MuJoCo stand-in configs/robots/sim_so101.yaml
-# (sim/assets/so101.xml, "new calibration": zero = middle of range).
+# (robots/descriptions/so101.xml, "new calibration": zero = middle of range).
 #
 # `teleop calibrate --robot so101` asks for the home pose below: upper arm vertical, forearm and
 # hand horizontal, wrist roll centred, gripper closed; then for a nudge of every joint in its

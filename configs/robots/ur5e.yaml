@@ -1,5 +1,5 @@
 # Universal Robots UR5e (e-Series) through ur_rtde: RTDE state at 500 Hz, motion by servoJ.
-# Joint angles in UR's DH convention, as on the controller and in sim/assets/ur5e.xml (see sim.yaml).
+# Joint angles in UR's DH convention, as on the controller and in robots/descriptions/ur5e.xml (see sim.yaml).
 # Try it without a robot: python -m sim.ur_controller --host 127.0.0.2 --model ur5e
 name: ur5e
 type: ur

@@ -38,7 +38,7 @@ class SimRobot(RobotBase):
     ) -> None:
         """
         Args:
-            config: robot description; ``config.model`` names the MJCF in sim/assets.
+            config: robot description; ``config.model`` names the MJCF in robots/descriptions.
             realtime: advance physics to wall-clock time (True) or one control period per command.
             initial_pose: pose set on connect instead of ``config.home`` (rad, config joint order).
             viewer: open MuJoCo's passive viewer on connect (needs a display).

@@ -117,7 +117,7 @@ def _render(model_name, joint_names, times, tracks, path, fps, size, labels) -> 
     import mujoco
     from PIL import Image, ImageDraw
 
-    from sim.mujoco_arm import load_model
+    from robots.description import load_model
 
     labels = {**LABELS, **(labels or {})}
     model = load_model(model_name)

@@ -168,10 +168,10 @@ class Session:
             predictor = make_predictor(method, "arm_lie", checkpoint=checkpoint)
         runner = PredictorRunner(predictor, self.history, self.cfg.actuation_lead_s, lambda: self.link.latency() if self.link else self.opts.latency)
         fk = getattr(getattr(robot, "arm", None), "fk", None)
-        if fk is None and self.cfg.model:  # hardware: the robot's MuJoCo model gives the end effector
-            from sim.mujoco_arm import MujocoArm
+        if fk is None and self.cfg.model:  # hardware: the robot's description gives the end effector
+            from robots.description import ForwardKinematics
 
-            fk = MujocoArm(self.cfg.model, ee_site=self.cfg.retarget.ee_site).fk
+            fk = ForwardKinematics(self.cfg.model, self.cfg.joint_names, self.cfg.retarget.ee_site)
         safety = SafetyLayer(self.cfg, 1.0 / self.rate, ee_position=fk)  # the workspace box needs the end effector
         return Pipeline(name, runner, robot, make_retargeter(self.cfg), safety, self.cfg.retarget.arm, self.cfg.actuation_lead_s, fk,
                         smooth_s=self.opts.smooth_s)

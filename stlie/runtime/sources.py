@@ -3,7 +3,7 @@
 Every source becomes a ``Recording``: times (s) and arm keypoints (N, 6, 3) in
 ARM_KEYPOINTS order, metres, in a world frame with z up. Supported files:
 
-* ``.npz`` in the format of ``sim.operator_motion.save_npz``;
+* ``.npz`` in the format of ``stlie.data.generated_motion.save_npz``;
 * an assembly-data recording (18 whitespace-separated columns, camera frame, y down),
   cleaned as ``stlie.data.assembly`` does, longest clean segment, at ``--source-rate``
   (default 30 Hz, an assumption: the rate is not stated upstream);
@@ -73,7 +73,7 @@ def _cmu(path: Path) -> Recording:
 def load_source(spec: str | None, source_rate_hz: float = 30.0) -> Recording:
     """``None``/"bundled" -> the generated demo motion; otherwise a file (see the module docstring)."""
     if spec in (None, "bundled"):
-        from sim.operator_motion import bundled_motion
+        from stlie.data.generated_motion import bundled_motion
 
         m = bundled_motion()
         return Recording("bundled generated motion (60 s)", m.times - m.times[0], m.keypoints[:, :6])
@@ -81,7 +81,7 @@ def load_source(spec: str | None, source_rate_hz: float = 30.0) -> Recording:
     if not path.is_file():
         raise DataError(f"operator source {path} does not exist; pass an .npz recording, an assembly or CMU text file, or omit --source for the bundled motion")
     if path.suffix == ".npz":
-        from sim.operator_motion import load_npz
+        from stlie.data.generated_motion import load_npz
 
         m = load_npz(path)
         return Recording(path.name, m.times - m.times[0], m.keypoints[:, :6])

@@ -18,7 +18,7 @@ class DataConfig:
     assembly_rate_hz: float = 30.0  #: the assembly data's rate is not stated upstream (see stlie.data.assembly)
     assembly_val_task: int = 4  #: hold this task out for validation
     mirror: bool = True  #: arm: add left/right mirrored copies of every training sequence
-    #: arm: minutes of project-generated operator motion (sim.operator_motion, seeds 1..n; the
+    #: arm: minutes of project-generated operator motion (stlie.data.generated_motion, seeds 1..n; the
     #: bundled demo is seed 0 and never trained on); one extra minute (seed 1000) for validation
     generated_minutes: float = 0.0
     #: arm: share of training windows drawn from each source (cmu, assembly, generated), e.g.

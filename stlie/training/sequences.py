@@ -104,7 +104,7 @@ def _assembly_arm(root: Path, cfg: DataConfig) -> tuple[list, list, dict]:
 
 
 def _generated_arm(cfg: DataConfig) -> tuple[list, list]:
-    from sim.operator_motion import generate
+    from stlie.data.generated_motion import generate
 
     def take(seed: int, minutes: float):
         m = generate(60.0 * minutes, rate_hz=50.0, seed=seed)
@@ -124,7 +124,7 @@ def build_arm(root: Path, cfg: DataConfig, min_frames: int) -> MotionSet:
     if cfg.generated_minutes > 0:
         g_train, g_val = _generated_arm(cfg)
         train, val = train + g_train, val + g_val
-        desc["generated"] = f"{cfg.generated_minutes:g} min of sim.operator_motion (seeds 1..), 1 min validation (seed 1000)"
+        desc["generated"] = f"{cfg.generated_minutes:g} min of stlie.data.generated_motion (seeds 1..), 1 min validation (seed 1000)"
     if cfg.mirror:
         train = train + [(n + "/mirror", mirror_keypoints(kp)) for n, kp in train]
     cuts = {"train": 0, "val": 0}

@@ -429,7 +429,7 @@ def save_npz(motion: OperatorMotion, path: str | os.PathLike) -> Path:
 def load_npz(path: str | os.PathLike) -> OperatorMotion:
     """Read an operator motion .npz (see the module docstring), validating shapes and values."""
     path = Path(path)
-    fmt = "an operator motion .npz needs times (N,) and keypoints (N, 6 or 8, 3) in metres; see sim/operator_motion.py"
+    fmt = "an operator motion .npz needs times (N,) and keypoints (N, 6 or 8, 3) in metres; see stlie/data/generated_motion.py"
     if not path.is_file():
         raise DataError(f"operator motion file {path} does not exist; check the path ({fmt})")
     try:
@@ -445,7 +445,7 @@ def load_npz(path: str | os.PathLike) -> OperatorMotion:
     except Exception as exc:  # noqa: BLE001 -- numpy and zipfile raise a dozen types on a damaged file (BadZipFile,
         # zlib.error, EOFError, tokenize.TokenError from a broken array header, NotImplementedError...)
         raise DataError(f"{path} is not a readable .npz file ({type(exc).__name__}: {exc}); it may be truncated or "
-                        f"damaged: write it again with sim.operator_motion.save_npz ({fmt})") from None
+                        f"damaged: write it again with stlie.data.generated_motion.save_npz ({fmt})") from None
     for key in ("times", "keypoints"):
         if key not in data:
             raise DataError(f"{path} has no '{key}' array (found: {', '.join(data) or 'nothing'}); {fmt}")
