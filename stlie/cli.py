@@ -28,9 +28,10 @@ def register(name: str, module: str, help_text: str) -> None:
 register("train", "stlie.commands.train", "train a predictor from a YAML config (checkpoints and resumes)")
 register("eval", "stlie.commands.evaluate", "evaluate predictors (Human3.6M protocol, or a held-out split)")
 register("run", "stlie.commands.run", "run the live compensator: operator link -> predictor -> robot")
-register("operator", "stlie.commands.operator", "stream an operator recording over UDP in real time")
-register("sweep", "stlie.commands.sweep", "offline latency sweep: error against latency per method, with plots")
+register("operator", "stlie.commands.operator", "stream an operator (a recording or a live tracker) to the robot over UDP")
+register("sweep", "stlie.commands.sweep", "latency sweep in robot space: error against latency per method, a report with figures")
 register("calibrate", "stlie.commands.calibrate", "record servo offsets and directions of a Dynamixel/Feetech arm to YAML")
+register("calibrate-operator", "stlie.commands.calibrate_operator", "record the operator's neutral pose and arm length: the operator-to-robot mapping, as YAML")
 register("emulate", "stlie.commands.emulate", "start a hardware emulator (dynamixel, feetech, ur) for trying the stack")
 
 

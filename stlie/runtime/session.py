@@ -84,6 +84,7 @@ class RunOptions:
     smooth_s: float = 0.0
     strict: bool = True  #: a run that never tracked, scored too little or overran heavily reports problems (exit 1)
     record: str | None = None  #: write an MP4 of the arms (and, in a demo, the ideal pose) here at the end
+    operator: str | None = None  #: operator calibration YAML (teleop calibrate-operator) applied to the retargeting
 
 
 class Session:
@@ -95,6 +96,11 @@ class Session:
             self.cfg.backend["host"] = opts.host
         if opts.port:
             self.cfg.backend["port"] = opts.port
+        if opts.operator:
+            from robots.operator_calibration import OperatorCalibration
+            from stlie.config import load_dataclass
+
+            load_dataclass(OperatorCalibration, opts.operator).apply(self.cfg)
         self.rate = opts.rate_hz or self.cfg.control_rate_hz
         self.demo = opts.listen is None
         if self.method.needs_truth and not self.demo:
