@@ -33,6 +33,8 @@ from stlie.errors import ConfigError, PoseError
 ANGLE_NAMES = ("shoulder_flexion", "shoulder_abduction", "shoulder_rotation", "elbow_flexion", "wrist_flexion")
 #: joint_map source that contributes no angle: the joint sits at its offset.
 NO_SOURCE = "none"
+#: The operator's grip of the driving hand, 0 open .. 1 closed (the frame's optional grip row; 1 when absent, as before).
+GRIP_SOURCE = "gripper"
 REQUIRED_KEYPOINTS = ("shoulder", "elbow", "wrist")
 SIDES = ("left", "right")
 #: Below this elbow flexion (rad) the forearm plane, hence humeral rotation, is undefined.
@@ -142,7 +144,7 @@ class JointMapRetargeter:
                 f"robot '{config.name}': retarget.joint_map has {len(entries)} entries, need {n} "
                 f"(one per joint: {config.joint_names})"
             )
-        valid = (*ANGLE_NAMES, NO_SOURCE)
+        valid = (*ANGLE_NAMES, NO_SOURCE, GRIP_SOURCE)
         for joint, e in zip(config.joint_names, entries):
             if e.source not in valid:
                 raise ConfigError(
@@ -166,5 +168,7 @@ class JointMapRetargeter:
         angles = anatomical_angles(keypoints, side or self.side, rotation_fallback=self._rotation)
         self._rotation = angles["shoulder_rotation"]
         self.last_angles = angles
-        raw = np.array([0.0 if s == NO_SOURCE else angles[s] for s in self._sources])
+        grip = keypoints.get("grip") if hasattr(keypoints, "get") else None
+        grip = 1.0 if grip is None or not np.isfinite(grip) else float(np.clip(grip, 0.0, 1.0))
+        raw = np.array([0.0 if s == NO_SOURCE else grip if s == GRIP_SOURCE else angles[s] for s in self._sources])
         return np.clip(self._gain * raw + self._offset, self.lower, self.upper)

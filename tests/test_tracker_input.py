@@ -19,9 +19,15 @@ KP = [[0.0, 0.18, 1.4], [0.0, 0.2, 1.1], [0.25, 0.2, 1.0], [0.0, -0.18, 1.4], [0
 
 def test_json_and_csv_lines_give_the_same_frame():
     flat = ",".join(str(v) for p in KP for v in p)
-    t1, a = parse_line(json.dumps({"t": 1.5, "keypoints": KP}))
-    t2, b = parse_line(f"1.5,{flat}")
-    t3, c = parse_line(flat)
+    t1, a, g1 = parse_line(json.dumps({"t": 1.5, "keypoints": KP}))
+    t2, b, _ = parse_line(f"1.5,{flat}")
+    t3, c, _ = parse_line(flat)
+    assert g1 is None
+    _, d, g4 = parse_line(json.dumps({"keypoints": KP, "grip": [0.0, 0.75]}))
+    _, e, g5 = parse_line(f"2.0,{flat},0,0.75")
+    np.testing.assert_array_equal(g4, [0.0, 0.75])
+    np.testing.assert_array_equal(g4, g5)
+    np.testing.assert_array_equal(d, e)
     assert t1 == t2 == 1.5 and t3 is None
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(a, c)
@@ -37,6 +43,8 @@ def test_json_and_csv_lines_give_the_same_frame():
     (json.dumps({"keypoints": [[float("nan"), 0, 0]] + KP[1:]}).replace("NaN", "NaN"), "NaN or infinite"),
     ("1,2,3", "holds 3 numbers"),
     ("1,2,x", "18 numbers"),
+    (json.dumps({"keypoints": KP, "grip": [0.5]}), '"grip" must be two numbers'),
+    (json.dumps({"keypoints": KP, "grip": [0.5, 1.5]}), "0 \\(open\\) .. 1"),
 ])
 def test_bad_lines_are_named(line, words):
     with pytest.raises(BadLine, match=words):
@@ -65,7 +73,7 @@ def test_sender_time_keeps_the_spacing_and_is_never_later_than_arrival():
 def test_units_and_up_axis_are_converted():
     y_down_mm = np.array(KP)[:, [0, 2, 1]] * np.array([1, -1, 1]) * 1000  # a camera frame: y down, millimetres
     line = json.dumps({"keypoints": y_down_mm.tolist()})
-    (_, kp), = frames(iter([line]), up="-y", scale=0.001)
+    (_, kp, _), = frames(iter([line]), up="-y", scale=0.001)
     z = kp[:, 2]
     assert z[0] > z[1] > z[2] - 0.2  # shoulders above elbows: z is up again
     np.testing.assert_allclose(np.linalg.norm(kp[2] - kp[1]), np.linalg.norm(np.subtract(KP[2], KP[1])), rtol=1e-9)

@@ -27,7 +27,7 @@ retarget:
     - {source: elbow_flexion, sign: 1.0, offset: -1.5708} # operator elbow at 90 deg <-> forearm horizontal
     - {source: wrist_flexion, sign: 1.0}
     - {source: none}                                      # wrist roll: not observable from points; held at 0
-    - {source: none}                                      # gripper: held at 0 (closed)
+    - {source: gripper, sign: -1.0, scale: 1.2, offset: 1.2}  # operator grip 0 (open) .. 1 (closed) -> 1.2 .. 0 rad; closed without a grip channel
 safety:
   max_velocity: [3.0, 3.0, 3.0, 4.0, 4.0, 4.0]   # XL430-W250: ~6 rad/s unloaded at 12 V; XL330-M288 ~10 rad/s at 5 V
   max_acceleration: [20.0, 20.0, 20.0, 25.0, 25.0, 25.0]

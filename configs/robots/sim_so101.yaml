@@ -20,7 +20,7 @@ retarget:
     - {source: elbow_flexion, sign: 1.0, offset: -1.2885}     # links 73.82 deg apart at 0
     - {source: wrist_flexion, sign: 1.0, offset: -0.0881}     # hand 5.05 deg off the forearm at 0
     - {source: none}                                          # wrist roll: not observable from points
-    - {source: none}                                          # gripper: held at 0
+    - {source: gripper, sign: -1.0, scale: 1.2, offset: 1.2}  # operator grip 0 (open) .. 1 (closed) -> 1.2 .. 0 rad; closed without a grip channel
   workspace_center: [0.25, 0.0, 0.2]
   workspace_min: [0.0, -0.4, 0.01]
   workspace_max: [0.45, 0.4, 0.45]

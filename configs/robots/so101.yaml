@@ -25,7 +25,7 @@ retarget:
     - {source: elbow_flexion, sign: 1.0, offset: -1.2885}     # links 73.82 deg apart at 0
     - {source: wrist_flexion, sign: 1.0, offset: -0.0881}     # hand 5.05 deg off the forearm at 0
     - {source: none}                                          # wrist roll: not observable from points
-    - {source: none}                                          # gripper: held at 0
+    - {source: gripper, sign: -1.0, scale: 1.2, offset: 1.2}  # operator grip 0 (open) .. 1 (closed) -> 1.2 .. 0 rad; closed without a grip channel
 safety:
   max_velocity: [3.0, 3.0, 3.0, 3.0, 3.0, 3.0]   # STS3215: ~4.7 rad/s unloaded at 7.4 V
   max_acceleration: [20.0, 20.0, 20.0, 20.0, 20.0, 20.0]

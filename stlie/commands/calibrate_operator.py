@@ -41,7 +41,7 @@ def _live(args) -> tuple[list[np.ndarray], str]:
     print(f"get into the neutral pose (elbow at 90 degrees, forearm forward); recording in {args.countdown:g} s", file=sys.stderr)
     begin = time.monotonic() + args.countdown
     got = []
-    for t, kp in stream:
+    for t, kp, _grip in stream:
         if t < begin:
             continue
         got.append(kp)

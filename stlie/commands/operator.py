@@ -20,6 +20,8 @@ import argparse
 import sys
 import time
 
+import numpy as np
+
 
 def _address(text: str) -> tuple[str, int]:
     host, _, port = text.rpartition(":")
@@ -53,8 +55,10 @@ def _stream_input(args) -> int:
     with OperatorLink(args.to, insecure=args.insecure, skeleton="arm", kind="keypoints") as link:
         print(f"streaming frames from {args.input} to {args.to[0]}:{args.to[1]}", file=sys.stderr)
         try:
-            for t, kp in frames(lines, up=args.up, scale=args.scale, problems=problems):
-                link.send_frame(kp.astype("float32"), t)
+            for t, kp, grip in frames(lines, up=args.up, scale=args.scale, problems=problems):
+                # the grip travels as a seventh row [left, right, 0] (stlie.runtime.plausibility)
+                data = kp if grip is None else np.vstack([kp, [grip[0], grip[1], 0.0]])
+                link.send_frame(data.astype("float32"), t)
                 sent += 1
                 if sent % 100 == 0:
                     sys.stderr.write(f"\r  sent {sent} frames  ")

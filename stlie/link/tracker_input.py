@@ -4,8 +4,11 @@ The format is documented in ``docs/operator-protocol.md``. In short, one frame p
 datagram), six arm keypoints in ``stlie.skeleton.ARM_KEYPOINTS`` order (left shoulder, elbow,
 wrist, right shoulder, elbow, wrist), metres, z up, operator facing +x:
 
-    {"t": 12.345, "keypoints": [[x, y, z], ... six of them]}
-    12.345,x1,y1,z1,...,x6,y6,z6        (CSV: 19 numbers, or 18 without the time)
+    {"t": 12.345, "keypoints": [[x, y, z], ... six of them], "grip": [left, right]}
+    12.345,x1,y1,z1,...,x6,y6,z6[,grip_left,grip_right]   (CSV: 19 or 21 numbers; 18 or 20 without the time)
+
+``grip`` (optional): how closed each hand is, 0 open .. 1 closed; robots with a gripper follow the
+driving hand's value (without it the gripper stays closed).
 
 ``t`` (optional) is the capture time in seconds on the tracker's own clock; it keeps the
 frames' spacing (a tracker that batches frames does not add jitter). It is mapped onto this
@@ -38,9 +41,20 @@ class BadLine(ValueError):
     """A line that is not a frame; the message says why and how to fix it."""
 
 
-def parse_line(text: str, header_ok: bool = True) -> tuple[float | None, np.ndarray] | None:
-    """One line -> (sender time or None, (6, 3) keypoints), or None for a blank line, a comment or
-    (``header_ok``: before the first frame) a CSV header."""
+def _grip(values) -> np.ndarray:
+    try:
+        g = np.asarray(values, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise BadLine('"grip" must be two numbers, left and right hand, 0 open .. 1 closed') from None
+    if g.shape != (2,) or not np.all(np.isfinite(g)) or np.any(g < 0) or np.any(g > 1):
+        raise BadLine('"grip" must be two numbers, left and right hand, each in 0 (open) .. 1 (closed)')
+    return g
+
+
+def parse_line(text: str, header_ok: bool = True) -> tuple[float | None, np.ndarray, np.ndarray | None] | None:
+    """One line -> (sender time or None, (6, 3) keypoints, (2,) grip or None), or None for a blank
+    line, a comment or (``header_ok``: before the first frame) a CSV header."""
+    grip = None
     text = text.strip()
     if not text or text.startswith("#"):
         return None
@@ -58,6 +72,8 @@ def parse_line(text: str, header_ok: bool = True) -> tuple[float | None, np.ndar
             kp = np.asarray(obj["keypoints"], dtype=float)
         except (TypeError, ValueError):
             raise BadLine('"keypoints" must be six [x, y, z] lists of numbers') from None
+        if obj.get("grip") is not None:
+            grip = _grip(obj["grip"])
     else:
         if header_ok and (text[0].isalpha() or text[0] == "_"):
             return None  # a CSV header
@@ -65,12 +81,14 @@ def parse_line(text: str, header_ok: bool = True) -> tuple[float | None, np.ndar
             values = [float(v) for v in text.replace(";", ",").split(",")]
         except ValueError:
             raise BadLine("a CSV row must hold 18 numbers (x, y, z of six keypoints), or 19 with the time first") from None
-        if len(values) == 3 * N_KEYPOINTS + 1:
+        t = None
+        if len(values) in (3 * N_KEYPOINTS + 1, 3 * N_KEYPOINTS + 3):
             t, values = values[0], values[1:]
-        elif len(values) == 3 * N_KEYPOINTS:
-            t = None
-        else:
-            raise BadLine(f"a CSV row holds {len(values)} numbers; it needs 18 (six keypoints x, y, z) or 19 (time first)")
+        if len(values) == 3 * N_KEYPOINTS + 2:
+            grip, values = _grip(values[-2:]), values[:-2]
+        if len(values) != 3 * N_KEYPOINTS:
+            raise BadLine(f"a CSV row holds {len(values) + (t is not None) + 2 * (grip is not None)} numbers; it needs 18 (six keypoints "
+                          "x, y, z), 19 (time first), or either plus two grip values")
         kp = np.asarray(values, dtype=float)
     if kp.size != 3 * N_KEYPOINTS:
         raise BadLine(f"{kp.size // 3 if kp.size % 3 == 0 else kp.size} keypoint values given; a frame has exactly six [x, y, z] points "
@@ -80,7 +98,7 @@ def parse_line(text: str, header_ok: bool = True) -> tuple[float | None, np.ndar
         raise BadLine("a keypoint is NaN or infinite (the tracker lost it?); send only frames with all six keypoints")
     if t is not None and not math.isfinite(t):
         raise BadLine('"t" is not finite')
-    return (None if t is None else float(t)), kp
+    return (None if t is None else float(t)), kp, grip
 
 
 @dataclass
@@ -154,8 +172,8 @@ def open_input(spec: str, stop: Callable[[], bool] = lambda: False, stdin=None) 
 
 
 def frames(lines: Iterator[str], up: str = "z", scale: float = 1.0, problems: InputProblems | None = None,
-           clock: SenderClock | None = None) -> Iterator[tuple[float, np.ndarray]]:
-    """Readable frames -> (time on this clock, (6, 3) keypoints in metres, z up); unreadable ones are skipped and reported."""
+           clock: SenderClock | None = None) -> Iterator[tuple[float, np.ndarray, np.ndarray | None]]:
+    """Readable frames -> (time on this clock, (6, 3) keypoints in metres, z up, grip or None); unreadable ones are skipped and reported."""
     from stlie.skeleton import to_z_up
 
     if up not in UP_AXES:
@@ -172,8 +190,8 @@ def frames(lines: Iterator[str], up: str = "z", scale: float = 1.0, problems: In
         if got is None:
             continue
         header_ok = False
-        t, kp = got
+        t, kp, grip = got
         kp = kp * scale
         if up != "z":
             kp = to_z_up(kp, UP_AXES[up])
-        yield clock(t), kp
+        yield clock(t), kp, grip

@@ -71,6 +71,7 @@ class Pipeline:
     #: time constant with which the step between consecutive forecasts fades out, s (0: switch at once;
     #: any fade delays the newest observation too: 10 ms cost 4-5% of end-effector error, simulated clock)
     smooth_s: float = 0.0
+    grip: object = None  #: () -> the driving hand's grip, 0 open .. 1 closed (held, not forecast), for a gripper joint
     beyond: int = 0  #: ticks that sampled past the end of their forecast (then held its last frame)
     tracking_ticks: int = 0
     last_sample: tuple | None = None  #: (robot time sampled, (6, 3) torso-frame keypoints) of this tick
@@ -84,7 +85,10 @@ class Pipeline:
         got = self._frames.get(k)
         if got is None:
             kp = traj.keypoints[k] if traj.keypoints is not None else arm_lie_to_torso_keypoints(traj.frames[k], traj.lengths)
-            got = self._frames[k] = (self.retargeter.retarget(side_keypoints(kp, self.side), self.side), kp)
+            arm = side_keypoints(kp, self.side)
+            if self.grip is not None:
+                arm["grip"] = self.grip()
+            got = self._frames[k] = (self.retargeter.retarget(arm, self.side), kp)
         return got
 
     def target(self, now: float) -> np.ndarray | None:

@@ -1,10 +1,12 @@
 """Is an arm keypoint frame a plausible human pose? Pure checks shared by the link and the runtime.
 
 Frames are (6, 3) keypoints in metres in ``ARM_KEYPOINTS`` order (left shoulder, elbow, wrist,
-right shoulder, elbow, wrist), or (8, 3) with a hand keypoint per arm. A frame is refused,
-with the first matching reason of :data:`REASONS`, when it
+right shoulder, elbow, wrist), (7, 3) with a grip row ``[left, right, 0]`` (0 open .. 1 closed),
+or (8, 3) with a hand keypoint per arm. A frame is refused, with the first matching reason of
+:data:`REASONS`, when it
 
-- ``shape``: is not (6, 3) or (8, 3);
+- ``shape``: is not (6, 3), (7, 3) or (8, 3);
+- ``grip``: has a grip value outside 0..1;
 - ``non_finite``: holds NaN or inf;
 - ``zero``: is all zeros (what trackers send when they lost the person);
 - ``out_of_box``: has a coordinate beyond ``max_abs_m`` (5 m) from the origin, or a bone
@@ -26,7 +28,8 @@ from collections import deque
 
 import numpy as np
 
-REASONS = ("shape", "non_finite", "zero", "out_of_box", "bone_length")
+REASONS = ("shape", "grip", "non_finite", "zero", "out_of_box", "bone_length")
+GRIP_ROWS = 7  #: six keypoints and the grip row
 
 #: (from, to) keypoint indices of the rigid segments: shoulder span, left upper arm and forearm,
 #: right upper arm and forearm; with hands, the two hand segments.
@@ -56,8 +59,13 @@ def check_arm_pose(kp, median_bones: np.ndarray | None = None, *, max_abs_m: flo
         a = np.asarray(kp, dtype=float)
     except (TypeError, ValueError):
         return "shape"
-    if a.shape not in ((6, 3), (8, 3)):
+    if a.shape not in ((6, 3), (GRIP_ROWS, 3), (8, 3)):
         return "shape"
+    if len(a) == GRIP_ROWS:
+        g = a[6, :2]
+        if not (np.all(np.isfinite(g)) and np.all(g >= -1e-6) and np.all(g <= 1 + 1e-6)):
+            return "grip"
+        a = a[:6]
     if not np.all(np.isfinite(a)):
         return "non_finite"
     if not np.any(a):
@@ -103,12 +111,13 @@ class ArmPlausibility:
         try:
             median = self.median_bones()
             shape = np.shape(kp)
-            if median is not None and len(shape) == 2 and len(median) != len(_bones(shape[0])):
+            rows = 6 if len(shape) == 2 and shape[0] == GRIP_ROWS else (shape[0] if len(shape) == 2 else 0)
+            if median is not None and len(shape) == 2 and len(median) != len(_bones(rows)):
                 median = None  # rows changed (hands added/dropped): only the absolute tests apply
                 self._lengths.clear()
             why = check_arm_pose(kp, median, max_abs_m=self.max_abs_m, max_bone_m=self.max_bone_m, ratio=self.ratio)
             if why in (None, "bone_length"):
-                self._lengths.append(arm_bone_lengths(kp))
+                self._lengths.append(arm_bone_lengths(np.asarray(kp)[:6] if len(kp) == GRIP_ROWS else kp))
         except Exception:  # never let a pose check take the receiver down
             why = "shape"
         if why is not None:

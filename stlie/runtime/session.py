@@ -112,6 +112,7 @@ class Session:
             opts.duration = self.rec.duration_s
         self.history = HistoryBuffer(rate_hz=25.0, clock=time.monotonic)  # the clock refuses frames stamped in the future
         self.last_arrival: float | None = None
+        self.grip = np.ones(2)  #: left, right hand: closed (the grippers' former fixed pose) until a frame says otherwise
         self.link = None
         self.world_stats: dict = {}
         self.start: float | None = None
@@ -151,9 +152,18 @@ class Session:
                 p.runner.notify()
 
     def receive(self, t_capture: float, keypoints: np.ndarray, t_arrival: float) -> bool:
-        """An operator frame reached the robot: into the history (False: refused, e.g. older than the newest)."""
+        """An operator frame reached the robot: into the history (False: refused, e.g. older than the newest).
+
+        A seventh row is the grip ``[left, right, 0]`` (0 open .. 1 closed): held, the newest value
+        drives the gripper joints.
+        """
+        grip = None
+        if np.shape(keypoints) == (7, 3):
+            grip, keypoints = np.asarray(keypoints, dtype=float)[6, :2], np.asarray(keypoints)[:6]
         if not self.history.add(t_capture, keypoints):
             return False
+        if grip is not None and np.all(np.isfinite(grip)):
+            self.grip = np.clip(grip, 0.0, 1.0)
         self.last_arrival = t_arrival
         return True
 
@@ -179,8 +189,9 @@ class Session:
 
             fk = ForwardKinematics(self.cfg.model, self.cfg.joint_names, self.cfg.retarget.ee_site)
         safety = SafetyLayer(self.cfg, 1.0 / self.rate, ee_position=fk)  # the workspace box needs the end effector
+        hand = 0 if self.cfg.retarget.arm == "left" else 1
         return Pipeline(name, runner, robot, make_retargeter(self.cfg), safety, self.cfg.retarget.arm, self.cfg.actuation_lead_s, fk,
-                        smooth_s=self.opts.smooth_s)
+                        smooth_s=self.opts.smooth_s, grip=lambda: float(self.grip[hand]))
 
     def _make_robots(self):
         main = make_robot(self.cfg, **({"realtime": self.opts.realtime_sim, "viewer": self.opts.view} if self.cfg.type == "sim" else {}))
