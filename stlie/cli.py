@@ -44,7 +44,7 @@ def _available() -> dict[str, tuple[str, str]]:
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, Callable]]:
     import importlib
 
-    parser = argparse.ArgumentParser(prog="teleop", description="Latency-compensated robot teleoperation (ST-HRN in the Lie algebra).")
+    parser = argparse.ArgumentParser(prog="teleop", description="Latency-compensated robot teleoperation: the operator's arms forecast in the Lie algebra (DCT-MLP by default, ST-HRN, baselines).")
     parser.add_argument("--version", action="version", version=f"stlie-teleop {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     runners: dict[str, Callable] = {}
