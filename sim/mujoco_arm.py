@@ -16,7 +16,7 @@ from typing import Any, Sequence
 import mujoco
 import numpy as np
 
-from robots.description import ASSET_DIR, available_models, load_model, model_path  # noqa: F401 - part of this module's API
+from robots.description import load_model
 from stlie.errors import ConfigError, RobotError
 
 def display_available() -> bool:

@@ -51,7 +51,6 @@ from typing import Any
 
 import numpy as np
 
-from sim import rtde_protocol as rp
 from sim.ur_arm import MODELS
 from sim.ur_dashboard import dashboard_reply
 from sim.ur_rtde_server import RTDESession, _Conn

@@ -6,10 +6,13 @@ from __future__ import annotations
 import select
 import socket
 import threading
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 
 from sim import rtde_protocol as rp
+
+if TYPE_CHECKING:
+    from sim.ur_controller import Emulator
 
 
 class _Conn:

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from sim import rtde_protocol as rp
-from sim.ur_arm import MODELS, JointPlant, ModelSpec, forward_kinematics
+from sim.ur_arm import JointPlant, ModelSpec, forward_kinematics
 
 
 # Controller enums (RTDE guide).

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import mujoco
-from sim.mujoco_arm import ASSET_DIR, MujocoArm, available_models
+from robots.description import ASSET_DIR, available_models
+from sim.mujoco_arm import MujocoArm
 from stlie.errors import ConfigError, RobotError
 
 UR5E_JOINTS = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"]

@@ -51,7 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from stlie.runtime.session import RunOptions, Session, format_summary
+    from stlie.runtime.session import RunOptions, Session
+    from stlie.runtime.summary import format_summary
 
     opts = RunOptions(robot=args.robot, method=args.method, checkpoint=args.checkpoint, latency=args.latency, jitter=args.jitter,
                       loss=args.loss, source=args.source, source_rate=args.source_rate, duration=args.duration, log=args.log,

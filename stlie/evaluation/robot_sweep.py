@@ -24,7 +24,9 @@ from stlie.errors import ConfigError, DataError
 #: the summary keys a sweep reports per method, as lists over latencies
 METRICS = ("ee_rms_mm", "ee_rms_ci95_mm", "ee_p95_mm", "efficiency", "joint_rms_rad", "jerk", "forecast_wrist_rms_mm",
            "ee_vs_floor_rms_mm", "scored_s")
-RECORDING_SUFFIXES = (".npz", ".txt", ".txt.gz", ".gz")
+#: results.json metric -> its key in a run's summary (efficiency is computed here, from the summaries)
+SUMMARY_KEY = {**{m: m for m in METRICS if m != "efficiency"}, "jerk": "jerk_rms"}
+RECORDING_SUFFIXES = (".npz", ".txt", ".txt.gz")
 
 
 @dataclass
@@ -228,9 +230,7 @@ def run_sweep(spec: SweepSpec, progress: bool = True) -> dict:
                        "duration_s": prepared[i]["duration_s"], "methods": {}}
         for m in methods:
             rows = [points[(i, lat)]["methods"][m] for lat in lats]
-            e: dict = {k: [r.get(k) for r in rows] for k in ("ee_rms_mm", "ee_rms_ci95_mm", "ee_p95_mm", "joint_rms_rad",
-                                                            "forecast_wrist_rms_mm", "ee_vs_floor_rms_mm", "scored_s")}
-            e["jerk"] = [r.get("jerk_rms") for r in rows]
+            e: dict = {k: [r.get(key) for r in rows] for k, key in SUMMARY_KEY.items()}
             none_rows = [points[(i, lat)]["methods"]["none"] for lat in lats]
             e["efficiency"] = [_efficiency(n.get("ee_rms_mm"), r.get("ee_rms_mm"), floor) for n, r in zip(none_rows, rows)]
             entry["methods"][m] = e
@@ -246,8 +246,9 @@ def run_sweep(spec: SweepSpec, progress: bool = True) -> dict:
             mean, ci = _combine([c["ee_rms_mm"][j] for c in col], [c["ee_rms_ci95_mm"][j] for c in col])
             e["ee_rms_mm"].append(mean)
             e["ee_rms_ci95_mm"].append(ci)
-            for k in ("ee_p95_mm", "joint_rms_rad", "jerk", "forecast_wrist_rms_mm", "ee_vs_floor_rms_mm", "scored_s"):
-                e[k].append(_combine([c[k][j] for c in col])[0])
+            for k in SUMMARY_KEY:
+                if k not in ("ee_rms_mm", "ee_rms_ci95_mm"):
+                    e[k].append(_combine([c[k][j] for c in col])[0])
         agg[m] = e
     for m in methods:
         agg[m]["efficiency"] = [_efficiency(n, v, floor_mean) for n, v in zip(agg["none"]["ee_rms_mm"], agg[m]["ee_rms_mm"])]

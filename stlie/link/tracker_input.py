@@ -135,11 +135,6 @@ class SenderClock:
         return min(t_sender + self.offset, now)
 
 
-def _lines_stdin(stream) -> Iterator[str]:
-    for line in stream:
-        yield line
-
-
 def _lines_udp(host: str, port: int, stop: Callable[[], bool]) -> Iterator[str]:
     if host not in ("127.0.0.1", "localhost", "::1"):
         raise ConfigError(f"operator input udp:{host}:{port}: listen on loopback (127.0.0.1) only; the tracker runs on this machine "
@@ -162,7 +157,7 @@ def _lines_udp(host: str, port: int, stop: Callable[[], bool]) -> Iterator[str]:
 def open_input(spec: str, stop: Callable[[], bool] = lambda: False, stdin=None) -> Iterator[str]:
     """'-' (stdin) or 'udp:HOST:PORT' (a local UDP port) -> the lines that arrive."""
     if spec == "-":
-        return _lines_stdin(stdin or sys.stdin)
+        return iter(stdin or sys.stdin)
     if spec.startswith("udp:"):
         host, _, port = spec[4:].rpartition(":")
         if not port.isdigit():

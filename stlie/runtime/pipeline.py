@@ -97,23 +97,18 @@ class Pipeline:
         if traj is None:
             return None
         t = now + self.lead_s
-        last = len(traj.frames) - 1
-        x = (t - traj.t0) * traj.rate_hz
-        if last > 0 and x > last + 1e-9:
-            self.beyond += 1
-        x = min(max(x, 0.0), float(last))
-        k = min(int(math.floor(x)), max(last - 1, 0))
-        a = x - k
+        k, a, beyond = traj.bracket(t)
+        self.beyond += beyond
         switched = traj is not self._traj
         if switched:
             self._traj, self._frames = traj, {}
         q, kp = self._frame(traj, k)
-        if last > 0 and a > 0.0:
+        if a > 0.0:
             q1, kp1 = self._frame(traj, k + 1)
             q, kp = q + a * (q1 - q), kp + a * (kp1 - kp)
         if self.smooth_s > 0:
             if switched:
-                self._offset = None if self._shown is None or last == 0 else self._shown - q
+                self._offset = None if self._shown is None or len(traj.frames) == 1 else self._shown - q
                 self._offset_t = now
             if self._offset is not None:
                 q = q + self._offset * math.exp(-max(now - self._offset_t, 0.0) / self.smooth_s)

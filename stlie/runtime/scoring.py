@@ -151,7 +151,6 @@ class Scorer:
         self._carry: tuple | None = None
         self.scores = {name: PipelineScore() for name in ring.names}
         self.ref = np.full((ring.capacity, ring.n), np.nan)  #: reference joints per slot, for the log
-        self.ee = np.full((ring.capacity, len(ring.names), 3), np.nan)  #: end effector per slot and pipeline
         #: with keep_ee, every tick's (time, reference ee, ee per pipeline), for plots and the floor lookup
         self.kept: list | None = [] if keep_ee else None
 
@@ -190,10 +189,12 @@ class Scorer:
             self.ref[i] = np.nan if q_ref is None else q_ref
             ref_ee = self.fk(q_ref) if (q_ref is not None and self.fk is not None) else None
             floor = self.floor_ee(t) if self.floor_ee is not None else None
+            ees = np.full((len(ring.names), 3), np.nan)  #: this tick's end effectors, for ``kept``
             for p, name in enumerate(ring.names):
                 s = self.scores[name]
                 ee = self.fk(ring.q[i, p]) if self.fk is not None else None
-                self.ee[i, p] = np.nan if ee is None else ee
+                if ee is not None:
+                    ees[p] = ee
                 if ring.state[i, p] != TRACKING or q_ref is None or s.first_tracking is None or t < s.first_tracking + self.warmup_s:
                     continue
                 s.first_scored = t if s.first_scored is None else s.first_scored
@@ -215,7 +216,7 @@ class Scorer:
                     if w is not None:
                         s.forecast.add1(float(np.linalg.norm(ring.wrist[i, p] - w)) * 1000.0)
             if self.kept is not None:
-                self.kept.append((t, ref_ee, self.ee[i].copy()))
+                self.kept.append((t, ref_ee, ees))
 
     def window_rms(self, name: str, min_share: float = 0.5) -> list[float]:
         """RMS end-effector error (mm) of each scored window at least ``min_share`` full."""

@@ -24,20 +24,18 @@ import numpy as np
 from robots.config import RobotConfig, load_robot_config
 from robots.registry import make_robot
 from robots.retarget import make_retargeter
-from robots.safety import SafetyLayer, SafetyState
+from robots.safety import SafetyLayer
 from stlie.errors import ConfigError
-from stlie.features import arm_lie_to_torso_keypoints, keypoints_to_arm_lie
+from stlie.features import keypoints_to_arm_lie
 from stlie.models.registry import DEFAULT_METHOD, get_method, make_predictor
-from stlie.representation import torso_frame
 from stlie.runtime.control_loop import LoopTiming, run_loop
 from stlie.runtime.history import HistoryBuffer
 from stlie.runtime.demo_operator import play_operator
-from stlie.runtime.pipeline import Pipeline, torso_keypoints  # noqa: F401 - torso_keypoints: part of this module's API
+from stlie.runtime.pipeline import Pipeline
 from stlie.runtime.predictor_runner import PredictorRunner, RemotePredictor
 from stlie.runtime.progress import start_progress
 from stlie.runtime.scoring import Reference, Scorer
 from stlie.runtime.sources import load_source
-from stlie.runtime.summary import format_summary  # noqa: F401 - the CLI's import
 from stlie.runtime.ticklog import STATE_CODE, STATES, TickConsumer, TickRing
 from stlie.runtime.trajectory import SIDES
 

@@ -28,10 +28,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from robots.backends.sim import SimRobot
-from stlie.runtime.control_loop import LoopTiming
 from stlie.runtime.pipeline import FixedRunner, recording_trajectory
 from stlie.runtime.session import RunOptions, Session
-from stlie.runtime.ticklog import TickConsumer, TickRing
 
 
 def link_arrivals(capture_t: np.ndarray, delay: float, jitter: float, loss: float, seed: int) -> tuple[np.ndarray, np.ndarray]:

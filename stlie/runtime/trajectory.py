@@ -1,8 +1,10 @@
 """A predicted operator trajectory and its sampling on the rotation group.
 
 The predictor thread publishes one of these per new operator frame; the control loop
-samples it at (now + actuation lead) without ever waiting. Between predicted frames each
-bone rotation is interpolated geodesically: R(a) = R_k exp(a log(R_k^T R_{k+1})).
+samples it at (now + actuation lead) without ever waiting: ``bracket`` finds the two frames
+around that instant (``stlie.runtime.pipeline`` retargets them and interpolates joints).
+``sample_frame`` interpolates each bone rotation geodesically instead:
+R(a) = R_k exp(a log(R_k^T R_{k+1})).
 """
 
 from __future__ import annotations
@@ -28,19 +30,6 @@ def geodesic_blend(f0: np.ndarray, f1: np.ndarray, a: float) -> np.ndarray:
     return lie.log(r0 @ lie.exp(a * step)).reshape(f0.shape)
 
 
-def bone_offset(f_from: np.ndarray, f_to: np.ndarray) -> np.ndarray:
-    """Per-bone rotation (B, 3) taking frame f_from to f_to, in f_from's bone frames: log(R_from^T R_to)."""
-    r0 = lie.exp(f_from.reshape(-1, 3))
-    return lie.log(np.swapaxes(r0, -1, -2) @ lie.exp(f_to.reshape(-1, 3)))
-
-
-def apply_offset(frame: np.ndarray, offset: np.ndarray, weight: float) -> np.ndarray:
-    """frame with ``weight`` of a per-bone offset applied on the right: log(R exp(weight * offset))."""
-    if weight <= 0.0:
-        return frame
-    return lie.log(lie.exp(frame.reshape(-1, 3)) @ lie.exp(weight * offset)).reshape(frame.shape)
-
-
 @dataclass(frozen=True)
 class Trajectory:
     t0: float  #: robot-clock capture time of frame 0 (the latest observed frame)
@@ -56,16 +45,21 @@ class Trajectory:
     def t_end(self) -> float:
         return self.t0 + (len(self.frames) - 1) / self.rate_hz
 
-    def sample_frame(self, t: float) -> tuple[np.ndarray, bool]:
-        """arm_lie frame at robot time t, and whether t lay beyond the predicted span (then held)."""
+    def bracket(self, t: float) -> tuple[int, float, bool]:
+        """(k, a, beyond): robot time t lies a (0..1) of the way from frame k to k + 1, clamped to the
+        frames; beyond says t lay past the last one (then the last is held)."""
         x = (t - self.t0) * self.rate_hz
         last = len(self.frames) - 1
-        beyond = x > last + 1e-9
+        beyond = last > 0 and x > last + 1e-9
         x = min(max(x, 0.0), float(last))
         k = min(int(np.floor(x)), max(last - 1, 0))
-        a = x - k
-        if last == 0 or a <= 0.0:
-            return self.frames[min(k, last)], beyond
+        return k, (x - k if last > 0 else 0.0), beyond
+
+    def sample_frame(self, t: float) -> tuple[np.ndarray, bool]:
+        """arm_lie frame at robot time t (geodesic between frames), and whether t lay beyond the predicted span."""
+        k, a, beyond = self.bracket(t)
+        if a <= 0.0:
+            return self.frames[k], beyond
         return geodesic_blend(self.frames[k], self.frames[k + 1], a), beyond
 
     def sample_keypoints(self, t: float) -> tuple[np.ndarray, bool]:
