@@ -59,8 +59,18 @@ class ForwardKinematics:
         self._site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, ee_site)
         if self._site < 0:
             raise ConfigError(f"MuJoCo model '{model_name}' has no site '{ee_site}'")
+        body, bodies = int(self.model.site_bodyid[self._site]), []
+        while body > 0:  # the bodies from the base out to the end effector's
+            bodies.append(body)
+            body = int(self.model.body_parentid[body])
+        self._chain = np.asarray(bodies[::-1], dtype=int)
 
     def __call__(self, q) -> np.ndarray:
         self.data.qpos[self._adr] = np.asarray(q, dtype=float)
         mujoco.mj_kinematics(self.model, self.data)
         return self.data.site_xpos[self._site].copy()
+
+    def chain(self, q) -> np.ndarray:
+        """(k, 3) positions (m, base frame) of the bodies from the base to the end effector, then the end-effector site."""
+        ee = self(q)
+        return np.vstack([self.data.xpos[self._chain], ee])

@@ -46,6 +46,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", help="write the summary as JSON here")
     p.add_argument("--operator", metavar="FILE.yaml", help="operator calibration from teleop calibrate-operator (neutral pose, scale, arm)")
     p.add_argument("--record", metavar="FILE.mp4", help="write an MP4 of the arms side by side (demo: with the ideal pose); needs the video extra")
+    p.add_argument("--rerun", metavar="FILE.rrd|spawn|URL", help="stream the operator skeleton, forecast, arms and errors to rerun "
+                   "(save a .rrd, spawn a viewer, or a viewer's URL); needs the rerun extra")
     p.add_argument("--seed", type=int, default=0, help="seed of the emulated link's jitter and loss")
     p.add_argument("--lenient", action="store_true", help="exit 0 even when the summary lists problems (never tracked, too short, overloaded)")
 
@@ -58,7 +60,8 @@ def main(args: argparse.Namespace) -> int:
                       loss=args.loss, source=args.source, source_rate=args.source_rate, duration=args.duration, log=args.log,
                       listen=args.listen, bind=args.bind, allow_insecure_remote=args.allow_insecure_remote, host=args.host, port=args.port,
                       insecure=args.insecure, compare=not args.no_compare, view=args.view, seed=args.seed, rate_hz=args.rate,
-                      strict=not args.lenient, record=args.record, operator=args.operator)
+                      strict=not args.lenient, record=args.record, operator=args.operator,
+                      rerun=args.rerun)
     session = Session(opts)
     print(f"teleop run: robot {session.cfg.name} ({session.cfg.type}), method {opts.method}, "
           + (f"source {session.rec.name}, emulated latency {opts.latency * 1000:.0f} ms" if session.demo else f"listening on UDP {opts.bind}:{opts.listen}"))

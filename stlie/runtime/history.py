@@ -120,6 +120,14 @@ class HistoryBuffer:
         with self.lock:
             return self._t[-1] if self._t else None
 
+    def since(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The kept frames captured after ``t``: (times, (n, 6, 3) keypoints), for logs and viewers."""
+        with self.lock:
+            i = bisect.bisect_right(self._t, t)
+            times = np.fromiter((self._t[k] for k in range(i, len(self._t))), float)
+            kp = np.stack([self._kp[k] for k in range(i, len(self._kp))]) if len(times) else np.zeros((0, 6, 3))
+        return times, kp
+
     def window(self, frames: int) -> tuple[float, np.ndarray]:
         """(time of the newest frame, (n, 6, 3) keypoints on the model-rate grid), n <= frames."""
         with self.lock:

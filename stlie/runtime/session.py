@@ -83,6 +83,7 @@ class RunOptions:
     strict: bool = True  #: a run that never tracked, scored too little or overran heavily reports problems (exit 1)
     record: str | None = None  #: write an MP4 of the arms (and, in a demo, the ideal pose) here at the end
     operator: str | None = None  #: operator calibration YAML (teleop calibrate-operator) applied to the retargeting
+    rerun: str | None = None  #: stream the run to rerun: FILE.rrd, 'spawn' or a viewer's URL (stlie.runtime.rerun_log)
 
 
 class Session:
@@ -121,6 +122,15 @@ class Session:
             from stlie.evaluation.arm_video import check_video
 
             check_video()  # no encoder or no offscreen GL: said now, not after the run
+        if opts.rerun:
+            from stlie.runtime.rerun_log import check_target
+
+            check_target(opts.rerun)  # a missing rerun-sdk or a bad target is said now, not after the run
+        self._fk = None
+        if self.cfg.model:  # the consumer thread's own FK: the arms' scratch data belongs to the control loop
+            from robots.description import ForwardKinematics
+
+            self._fk = ForwardKinematics(self.cfg.model, self.cfg.joint_names, self.cfg.retarget.ee_site)
         if opts.listen and opts.insecure and not opts.allow_insecure_remote and not opts.bind.startswith("127.") and opts.bind not in ("localhost", "::1"):
             raise ConfigError(f"--insecure with --bind {opts.bind}: anyone on that network could move the arm; bind 127.0.0.1, "
                               "use a key (STLIE_LINK_KEY), or pass --allow-insecure-remote if you mean it")
@@ -281,6 +291,8 @@ class Session:
                 except Exception as exc:  # keep disconnecting the others
                     print(f"warning: disconnect failed: {exc}", file=sys.stderr)
             self.consumer.close()
+            if self.rerun_log is not None:
+                self.rerun_log.close()
             self.summary = self._summary(self.timing)
             self._render()
         return self.summary
@@ -293,7 +305,15 @@ class Session:
 
             ref = self.scorer.reference if self.scorer is not None else None
             self.recorder = JointRecorder([p.name for p in self.pipelines], ref)
-        parts = [c for c in (self.scorer, self.recorder) if c is not None]
+        self.rerun_log = None
+        if self.opts.rerun:
+            from stlie.runtime.rerun_log import RerunLog, open_stream
+
+            sc = self.scorer
+            self.rerun_log = RerunLog(open_stream(self.opts.rerun), [p.name for p in self.pipelines], self.cfg.retarget.arm,
+                                      self._fk.chain if self._fk is not None else None, lambda: self.start, self.history,
+                                      sc.reference if sc is not None else None, sc.true_wrist if sc is not None else None)
+        parts = [c for c in (self.scorer, self.recorder, self.rerun_log) if c is not None]
         if not parts:
             return None
 
@@ -358,7 +378,8 @@ class Session:
         def true_wrist(t: float):
             return None if self.start is None else ref.wrist(t - self.start)
 
-        return Scorer(self.ring, joints, self.pipelines[0].ee, true_wrist, self.opts.warmup_s, dt=1.0 / self.rate, **kw)
+        fk = self._fk.__call__ if self._fk is not None else self.pipelines[0].ee
+        return Scorer(self.ring, joints, fk, true_wrist, self.opts.warmup_s, dt=1.0 / self.rate, **kw)
 
     def _start_monitor(self, stop: threading.Event, start: float) -> threading.Thread | None:
         return start_progress(self, stop, start) if self.opts.progress else None
@@ -433,7 +454,8 @@ class Session:
             true_w = self.scorer.true_wrist(ts) if np.isfinite(ts) else None
         row = [f"{ring.t[i]:.6f}", f"{ring.latency[i]:.4f}"] + fmt(ref) + fmt(true_w if true_w is not None else np.full(3, np.nan))
         for k, p in enumerate(self.pipelines):
-            ee = p.ee(ring.q[i, k]) if p.ee is not None else np.full(3, np.nan)
+            fk = self._fk or p.ee
+            ee = fk(ring.q[i, k]) if fk is not None else np.full(3, np.nan)
             row += [STATES[ring.state[i, k]].value] + fmt(ring.target[i, k]) + fmt(ring.cmd[i, k]) + fmt(ring.q[i, k])
             row += fmt(ring.t_sample[i, k]) + fmt(ring.wrist[i, k]) + fmt(ee)
         return row
