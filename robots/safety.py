@@ -24,6 +24,9 @@ from stlie.errors import ConfigError, SafetyError
 
 #: A clamp "fired" when it moved a joint by more than this (rad).
 FIRED_EPS = 1e-12
+# The reductions as bare ufunc calls: ndarray.any()/max() go through a Python wrapper, and
+# step() runs once per arm and tick (a sweep makes millions of them).
+_any, _all, _max = np.logical_or.reduce, np.logical_and.reduce, np.maximum.reduce
 #: Start-up ends once every joint is this close to the target (rad).
 STARTUP_TOLERANCE = 1e-2  # rad; tracking applies the rate limits too, so the hand-off never jumps
 #: A target that keeps moving faster than start-up can close the gap: after this long in
@@ -50,7 +53,7 @@ def reject_non_finite(target: np.ndarray | None, n: int) -> np.ndarray | None:
     t = np.asarray(target, dtype=float)
     if t.shape != (n,):
         raise SafetyError(f"safety layer: target must have shape ({n},), got {t.shape}")
-    return t if np.isfinite(t).all() else None
+    return t if _all(np.isfinite(t)) else None
 
 
 def clamp_to_limits(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -71,7 +74,7 @@ def braking_speed(distance: np.ndarray, max_acceleration: np.ndarray, dt: float)
     """
     d = np.maximum(distance, 0.0)
     a = np.asarray(max_acceleration, dtype=float)
-    if np.isfinite(a).all():  # the usual case, without the error-state context (this runs twice a tick)
+    if _all(np.isfinite(a)):  # the usual case, without the error-state context (this runs twice a tick)
         adt = a * dt
         return adt * (np.sqrt(1.0 + 2.0 * d / (adt * dt)) - 1.0)
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
@@ -124,7 +127,17 @@ def approach(prev: np.ndarray, target: np.ndarray, speed: float, dt: float) -> n
 
 def box_distance(p: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
     """Distance (m) from point ``p`` to the box [lower, upper]; 0 inside."""
+    if _all(p >= lower) and _all(p <= upper):  # the usual case, without the norm
+        return 0.0
     return float(np.linalg.norm(np.maximum(lower - p, 0.0) + np.maximum(p - upper, 0.0)))
+
+
+def braking_distance(speed: np.ndarray, max_acceleration: np.ndarray, dt: float) -> np.ndarray:
+    """The distance at which :func:`braking_speed` reaches ``speed``: farther from a limit, its cap cannot bind."""
+    a = np.asarray(max_acceleration, dtype=float)
+    with np.errstate(invalid="ignore", over="ignore"):
+        d = a * dt * dt * ((speed / (a * dt) + 1.0) ** 2 - 1.0) / 2.0
+    return np.where(np.isinf(a), 0.0, d)
 
 
 # --------------------------------------------------------------------------- the layer
@@ -168,6 +181,15 @@ class SafetyLayer:
         # A velocity above max_step/dt would be cut by the step clamp, a hidden infinite deceleration.
         self.max_velocity = np.minimum(vmax, self.max_step / self.dt)
         self.max_acceleration = amax
+        # Beyond this distance from a joint limit the braking cap of the acceleration clamp cannot
+        # bind (|velocity| <= max_velocity, one tick adds at most a*dt): the clamp skips it there.
+        self._far = braking_distance(self.max_velocity + amax * self.dt, amax, self.dt) * 1.01 + 1e-9
+        # braking_speed with its constants folded, for distances >= 0 (finite limits; else the general form)
+        if _all(np.isfinite(amax)):
+            adt, c = amax * self.dt, 2.0 / (amax * self.dt * self.dt)
+            self._brake = lambda d: adt * (np.sqrt(1.0 + c * d) - 1.0)
+        else:
+            self._brake = lambda d: braking_speed(d, amax, self.dt)
         self.hold_after_s = float(s.hold_after_s)
         self.stop_after_s = float(s.stop_after_s)
         self.startup_speed = float(s.startup_speed)
@@ -268,7 +290,10 @@ class SafetyLayer:
         self._count("joint_limit", t, clamped)
         self._goal = clamped
         last, self._last_goal = self._last_goal, clamped
-        self._goal_velocity = np.zeros(self.n) if last is None else np.clip((clamped - last) / self.dt, -self.max_velocity, self.max_velocity)
+        if last is None:
+            self._goal_velocity = np.zeros(self.n)
+        else:
+            self._goal_velocity = np.minimum(np.maximum((clamped - last) / self.dt, -self.max_velocity), self.max_velocity)
         if self._state == SafetyState.STARTUP:
             # Close the gap at startup_speed relative to the target, slowing so it arrives without
             # overshoot. Following the target's own motion (capped at startup_speed, so a jumpy target
@@ -295,7 +320,7 @@ class SafetyLayer:
         at 10 rad/s^2 swung 0.4 rad past its targets on generated motion (floor error 104 mm, 60 s run).
         """
         e = q - self._prev
-        v = self._goal_velocity + np.sign(e) * braking_speed(np.abs(e), self.max_acceleration, self.dt)
+        v = self._goal_velocity + np.sign(e) * self._brake(np.abs(e))
         capped = np.minimum(np.maximum(v, -self.max_velocity), self.max_velocity)
         self._count("velocity", v, capped)  # the velocity limit acts here now; limit_velocity below is the backstop
         v = capped
@@ -309,7 +334,9 @@ class SafetyLayer:
             q = self._approach(q)
         v = limit_velocity(q, self._prev, self.max_velocity, self.dt)
         self._count("velocity", q, v)
-        a = limit_acceleration(v, self._prev, self._vel, self.max_acceleration, self.dt, self.lower, self.upper)
+        prev = self._prev
+        near = _any((self.upper - prev) < self._far) or _any((prev - self.lower) < self._far)
+        a = limit_acceleration(v, prev, self._vel, self.max_acceleration, self.dt, *((self.lower, self.upper) if near else (None, None)))
         self._count("acceleration", v, a)
         s = limit_step(a, self._prev, self.max_step)
         self._count("step", a, s)
@@ -360,5 +387,5 @@ class SafetyLayer:
         self._startup_since = None
 
     def _count(self, key: str, before: np.ndarray, after: np.ndarray) -> None:
-        if (np.abs(after - before) > FIRED_EPS).any():
+        if _max(np.abs(after - before)) > FIRED_EPS:
             self.counters[key] += 1

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import sys
+import math
 import time
 from typing import Any, Sequence
 
@@ -107,6 +108,14 @@ class MujocoArm:
         self.data.ctrl[:] = q
         mujoco.mj_forward(self.model, self.data)
 
+    def addresses(self, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(qpos, qvel) addresses of the arm joints at indices ``joints``, for reading ``data`` without copies of every joint."""
+        return self._qadr[joints], self._dadr[joints]
+
+    def set_targets_at(self, joints: np.ndarray, q: np.ndarray) -> None:
+        """Set the targets of the arm joints at indices ``joints`` (actuator i drives joint i); ``q`` already checked."""
+        self.data.ctrl[joints] = q
+
     def set_targets(self, q: Sequence[float] | np.ndarray) -> None:
         """Set the position actuators' targets (rad); MuJoCo clamps them to ctrlrange."""
         self.data.ctrl[:] = self._vector(q, "joint targets")
@@ -135,8 +144,7 @@ class MujocoArm:
 
     def step_until(self, t_sim: float) -> int:
         """Step until simulated time reaches ``t_sim`` (to the nearest timestep); returns steps taken."""
-        dt = self.timestep
-        n = int(np.floor((t_sim - self.data.time) / dt + 0.5))
+        n = math.floor((t_sim - self.data.time) / self.model.opt.timestep + 0.5)
         if n > 0:
             self.step(n)
         return max(n, 0)

@@ -293,3 +293,21 @@ def test_startup_hands_off_to_a_target_moving_faster_than_startup_speed() -> Non
         q = layer.step(target, k2 * DT, 0.0, q)
         check(q)
     assert np.max(np.abs(q - target)) < 0.05
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0.1, 10.0), st.floats(0.5, 50.0), st.floats(1e-3, 0.02), st.floats(0.0, 5.0))
+def test_farther_than_the_braking_distance_the_limit_cap_cannot_bind(vmax, amax, dt, extra):
+    """The layer skips the braking cap far from every limit; there it must change nothing."""
+    from robots.safety import braking_distance, braking_speed, limit_acceleration
+
+    v_next = vmax + amax * dt  # the fastest the acceleration clamp can allow next tick
+    far = float(braking_distance(np.array(v_next), np.array(amax), dt)) * 1.01 + 1e-9
+    d = far + extra
+    assert float(braking_speed(np.array(d), np.array(amax), dt)) >= v_next
+    prev = np.zeros(1)
+    for v_prev in (-vmax, 0.0, vmax):
+        for q in (prev - 2 * vmax * dt, prev + 2 * vmax * dt):
+            free = limit_acceleration(q, prev, np.array([v_prev]), np.array([amax]), dt)
+            capped = limit_acceleration(q, prev, np.array([v_prev]), np.array([amax]), dt, prev - d, prev + d)
+            assert np.array_equal(free, capped)

@@ -8,6 +8,7 @@ instead advances exactly one control period per command: fast and deterministic.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Callable, Sequence
 
@@ -60,8 +61,10 @@ class SimRobot(RobotBase):
                 f"(its joints: {model_joints})"
             )
         self._idx = np.array([model_joints.index(j) for j in config.joint_names], dtype=int)
+        self._qadr, self._dadr = self.arm.addresses(self._idx)
         self._lower = np.asarray(config.lower_limits, dtype=float)
         self._upper = np.asarray(config.upper_limits, dtype=float)
+        self._lower_ok, self._upper_ok = self._lower - LIMIT_TOLERANCE, self._upper + LIMIT_TOLERANCE
         mlo, mhi = self.arm.lower_limits[self._idx], self.arm.upper_limits[self._idx]
         tol = 1e-5  # YAML rounding of pi and friends
         bad = [j for j, lo, hi, a, b in zip(config.joint_names, self._lower, self._upper, mlo, mhi) if lo < a - tol or hi > b + tol]
@@ -102,7 +105,8 @@ class SimRobot(RobotBase):
     def read_state(self) -> JointState:
         self._require_connected()
         self._advance()
-        return JointState(position=self.arm.qpos[self._idx], velocity=self.arm.qvel[self._idx], timestamp=self._stamp())
+        data = self.arm.data
+        return JointState(position=data.qpos[self._qadr], velocity=data.qvel[self._dadr], timestamp=self._stamp())
 
     def command_positions(self, q: np.ndarray) -> np.ndarray:
         """Set joint targets (rad). Refuses non-finite or out-of-limit targets with :class:`SafetyError`."""
@@ -127,9 +131,11 @@ class SimRobot(RobotBase):
         n = len(self.config.joint_names)
         if q.shape != (n,):
             raise SafetyError(f"robot '{self.config.name}': command must have shape ({n},), got {q.shape}")
+        if np.logical_and.reduce((q >= self._lower_ok) & (q <= self._upper_ok)):
+            return q  # the usual case in one pass (NaN fails both comparisons, so it is diagnosed below)
         if not np.isfinite(q).all():
             raise SafetyError(f"robot '{self.config.name}': refusing non-finite command {q}")
-        over = np.flatnonzero((q < self._lower - LIMIT_TOLERANCE) | (q > self._upper + LIMIT_TOLERANCE))
+        over = np.flatnonzero((q < self._lower_ok) | (q > self._upper_ok))
         if over.size:
             j = int(over[0])
             raise SafetyError(
@@ -147,12 +153,10 @@ class SimRobot(RobotBase):
             now = self.arm.time
             if self._filtered is None:
                 self._filtered = self.arm.qpos[self._idx].copy()
-            a = 1.0 - np.exp(-max(now - self._filtered_t, self._period) / self.response_tau)
+            a = 1.0 - math.exp(-max(now - self._filtered_t, self._period) / self.response_tau)
             self._filtered = self._filtered + a * (q - self._filtered)
             self._filtered_t, q = now, self._filtered
-        targets = self.arm.targets
-        targets[self._idx] = q
-        self.arm.set_targets(targets)
+        self.arm.set_targets_at(self._idx, q)
 
     def _advance(self) -> None:
         if self.realtime:

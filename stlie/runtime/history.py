@@ -133,13 +133,26 @@ class HistoryBuffer:
         with self.lock:
             if not self._t:
                 raise PoseError("no operator frames received yet")
-            t = np.fromiter(self._t, float)
-            kp = np.stack(self._kp)
-        span = int(np.floor((t[-1] - t[0]) * self.rate_hz + 1e-9)) + 1
+            # only the frames the grid reaches back to, and one before it (the deque keeps seconds more)
+            cutoff = self._t[-1] - (frames - 1) / self.rate_hz
+            m = 0
+            for t_k in reversed(self._t):
+                m += 1
+                if t_k <= cutoff:
+                    break
+            start = len(self._t) - m
+            t = np.fromiter((self._t[k] for k in range(start, len(self._t))), float, count=m)
+            kp = np.stack([self._kp[k] for k in range(start, len(self._kp))])
+            oldest = self._t[0]
+        span = int(np.floor((t[-1] - oldest) * self.rate_hz + 1e-9)) + 1
         n = min(frames, span)
         grid = t[-1] - np.arange(n - 1, -1, -1) / self.rate_hz
         flat = kp.reshape(len(t), -1)
-        out = np.empty((n, flat.shape[1]))
-        for k in range(flat.shape[1]):
-            out[:, k] = np.interp(grid, t, flat[:, k])
+        # linear interpolation of every coordinate at once (np.interp per column, vectorised)
+        j = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, max(len(t) - 2, 0))
+        if len(t) == 1:
+            out = np.repeat(flat, n, axis=0)
+        else:
+            a = np.clip((grid - t[j]) / (t[j + 1] - t[j]), 0.0, 1.0)[:, None]
+            out = flat[j] + a * (flat[j + 1] - flat[j])
         return float(t[-1]), out.reshape(n, 6, 3)

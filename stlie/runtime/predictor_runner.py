@@ -274,8 +274,10 @@ class PredictorRunner:
         if traj_frames is None:  # the window itself could not be read: hold the last good frame
             self.latest = self._hold(t_last)
             return self.latest
-        # Positions of every frame in one vectorised pass, here in the predictor thread, not per tick in the control loop.
-        kp = arm_lie_to_torso_keypoints(traj_frames, lengths)
+        # Positions of every frame in one vectorised pass, here in the predictor thread, not per tick in the control loop
+        # (a caching forecaster converts each stored forecast once).
+        to_keypoints = getattr(self.forecaster, "keypoints", arm_lie_to_torso_keypoints)
+        kp = to_keypoints(traj_frames, lengths)
         traj = Trajectory(t_last, self.rate, traj_frames, lengths, self.method, created=self.clock(), held=failed, keypoints=kp)
         self.latest = traj
         return traj

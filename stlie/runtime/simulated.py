@@ -28,6 +28,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from robots.backends.sim import SimRobot
+from stlie.features import arm_lie_to_torso_keypoints
 from stlie.runtime.pipeline import FixedRunner, recording_trajectory
 from stlie.runtime.session import RunOptions, Session
 
@@ -59,6 +60,7 @@ class CachedForecaster:
         self.name, self.min_window, self.max_horizon = forecaster.name, forecaster.min_window, forecaster.max_horizon
         self.predictor = getattr(forecaster, "predictor", forecaster)
         self.hits = 0
+        self._served: tuple | None = None  #: (frames returned last, their store key)
 
     def forecast(self, kp: np.ndarray, horizon: int, t_last: float | None = None):
         key = (self.name, kp.shape, kp.tobytes(), t_last if getattr(self.predictor, "needs_time", False) else None)
@@ -67,8 +69,22 @@ class CachedForecaster:
             self.hits += 1
         else:
             got = self.store[key] = self.forecaster.forecast(kp, horizon, t_last)
+            self.store.pop(("keypoints",) + key, None)
         frames, lengths, fell_back, failed = got
-        return (frames if frames is None else frames[: horizon + 1]), lengths, fell_back, failed
+        out = frames if frames is None else frames[: horizon + 1]
+        self._served = (out, key)
+        return out, lengths, fell_back, failed
+
+    def keypoints(self, frames: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+        """Torso keypoints of ``frames``; for the forecast just served, converted once per stored forecast and sliced."""
+        if self._served is None or frames is not self._served[0]:
+            return arm_lie_to_torso_keypoints(frames, lengths)
+        key = ("keypoints",) + self._served[1]
+        kp = self.store.get(key)
+        if kp is None:
+            full, full_lengths = self.store[self._served[1]][:2]
+            kp = self.store[key] = arm_lie_to_torso_keypoints(full, full_lengths)
+        return kp[: len(frames)]
 
     def _covers(self, got: tuple, horizon: int) -> bool:
         frames, _, fell_back, failed = got
