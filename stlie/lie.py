@@ -107,6 +107,11 @@ def hat(w: Array) -> Array:
     w = _float(w)
     o = _Ops(w)
     x, y, z = w[..., 0], w[..., 1], w[..., 2]
+    if not o.torch:  # filled in place: four np.stack calls cost more than the arithmetic on a few bones
+        out = np.zeros(w.shape + (3,), dtype=w.dtype)
+        out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -z, y, -x
+        out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = z, -y, x
+        return out
     zero = x * 0
     rows = [o.stack([zero, -z, y], -1), o.stack([z, zero, -x], -1), o.stack([-y, x, zero], -1)]
     return o.stack(rows, -2)
@@ -131,6 +136,10 @@ def exp(w: Array) -> Array:
     a = o.where(small, 1 - theta2 / 6 + theta2 * theta2 / 120, o.sin(safe) / safe)
     b = o.where(small, 0.5 - theta2 / 24 + theta2 * theta2 / 720, (1 - o.cos(safe)) / safe2)
     k = hat(w)
+    if not o.torch:  # hat(w)^2 = w w^T - |w|^2 I, without a batched matmul
+        kk = w[..., :, None] * w[..., None, :]
+        kk[..., [0, 1, 2], [0, 1, 2]] -= theta2[..., None]
+        return o.eye_like(w) + a[..., None, None] * k + b[..., None, None] * kk
     return o.eye_like(w) + a[..., None, None] * k + b[..., None, None] * (k @ k)
 
 
