@@ -80,6 +80,22 @@ def test_a_run_streams_skeleton_forecast_arms_and_errors_to_a_rrd_that_reads_bac
             assert v[0] == pytest.approx(np.linalg.norm(arm[t] - ideal[t]) * 1000.0, abs=1e-3)  # positions are float32 in the file
             checked += 1
     assert checked > 50
+
+    # One frame for the operator space: each forecast path starts at the observed wrist (torso frame).
+    skel = data["/operator/skeleton/keypoints"]
+    skel_t = np.asarray(skel["time"])
+    paths = data["/operator/forecast/compensated/path"]
+    assert len(paths["time"]) > 10
+    near = 0
+    for t, strips in zip(paths["time"], paths["values"]):
+        assert strips.ndim == 3 and len(strips) == 1, strips.shape  # one strip per row
+        path = strips[0]
+        assert len(path) >= 2
+        k = int(np.argmin(np.abs(skel_t - t)))
+        if abs(skel_t[k] - t) < 0.02:
+            near += 1
+            assert np.linalg.norm(path[0] - skel["values"][k][5]) < 0.05, (t, path[0], skel["values"][k][5])  # right wrist
+    assert near > 5, "too few forecast paths next to a skeleton frame to check the frames agree"
     assert np.median([v[0] for v in err["values"]]) < 500.0  # the arm tracks the ideal pose, not somewhere else
 
 

@@ -4,8 +4,11 @@ A tick-ring consumer like the scorer: it reads finished ticks in the consumer th
 the control loop never waits on it, and logs them at ``fps`` on the ``time`` timeline
 (seconds since the run's start). Two 3D spaces, each in its own units and axes:
 
-- ``operator/``: the received keypoints (``skeleton``), the true wrist (demo runs) and every
-  arm's forecast wrist at the instant it was sampled (``forecast/<arm>``), operator frame, m.
+- ``operator/``: the received keypoints (``skeleton``), the true wrist (demo runs), every
+  arm's forecast wrist at the instant it was sampled (``forecast/<arm>``) and the newest
+  forecast's wrist path at each batch (``forecast/<arm>/path``, four a second, at the capture
+  time of the forecast's newest observed frame), in
+  the operator's torso frame (x forward, y left, z up, origin between the shoulders), m.
 - ``robot/``: each arm's links (``<arm>/links``) and end effector, and the ideal pose
   (``ideal/``, the true operator pose retargeted at zero latency, demo runs), robot base frame, m.
 
@@ -24,6 +27,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from stlie.errors import ConfigError
+from stlie.runtime.pipeline import torso_keypoints
 
 #: Keypoint pairs drawn as bones: (shoulder, elbow), (elbow, wrist) per side, and shoulder to shoulder.
 BONES = ((0, 1), (1, 2), (3, 4), (4, 5), (0, 3))
@@ -75,7 +79,8 @@ class RerunLog:
 
     def __init__(self, rec, names: Sequence[str], side: str, chain: Callable[[np.ndarray], np.ndarray] | None,
                  t0: Callable[[], float | None], history=None, reference: Callable[[float], np.ndarray | None] | None = None,
-                 true_wrist: Callable[[float], np.ndarray | None] | None = None, fps: float = 30.0):
+                 true_wrist: Callable[[float], np.ndarray | None] | None = None,
+                 forecasts: Callable[[], dict] | None = None, wrist_index: int | None = None, fps: float = 30.0):
         self.rr = rr = import_rerun()
         self.rec = rec
         self.names = list(names)
@@ -84,6 +89,9 @@ class RerunLog:
         self.history = history
         self.reference = reference
         self.true_wrist = true_wrist
+        self.forecasts = forecasts  #: () -> {arm: newest Trajectory or None}
+        self.wrist_index = wrist_index
+        self._paths: dict[str, object] = {}  #: arm -> the trajectory whose path was sent last
         self.period = 1.0 / fps
         self._next = -np.inf
         self._frames_after = -np.inf
@@ -95,6 +103,7 @@ class RerunLog:
             rec.log(f"robot/{name}/links", rr.LineStrips3D.from_fields(colors=color), static=True)
             rec.log(f"robot/{name}/ee", rr.Points3D.from_fields(colors=color, radii=0.012), static=True)
             rec.log(f"operator/forecast/{name}", rr.Points3D.from_fields(colors=color, radii=0.02), static=True)
+            rec.log(f"operator/forecast/{name}/path", rr.LineStrips3D.from_fields(colors=color), static=True)
         rec.log("operator/true_wrist", rr.Points3D.from_fields(colors=[COLORS["ideal"]], radii=0.02), static=True)
         rec.log("operator/skeleton/keypoints", rr.Points3D.from_fields(radii=0.015), static=True)
 
@@ -121,6 +130,7 @@ class RerunLog:
         if t0 is None:
             return
         self._operator_frames(t0)
+        self._forecast_paths(t0)
         rows: dict[tuple[str, str], list] = {}
 
         def put(kind: str, path: str, t: float, value) -> None:
@@ -175,13 +185,24 @@ class RerunLog:
                 continue
             self._frames_after = float(t)
             keep_t.append(float(t) - t0)
-            keep_kp.append(kp)
+            keep_kp.append(torso_keypoints(kp))
         if keep_t:
             rr = self.rr
             kp = np.stack(keep_kp)
             self._send("operator/skeleton/keypoints", keep_t, rr.Points3D.columns(positions=kp.reshape(-1, 3)).partition([6] * len(kp)))
             self._send("operator/skeleton/bones", keep_t, rr.LineStrips3D.columns(strips=[f[[a, b]] for f in kp for a, b in BONES])
                        .partition([len(BONES)] * len(kp)))
+
+    def _forecast_paths(self, t0: float) -> None:
+        """Each arm's newest forecast, if new since the last batch: its wrist path over the forecast horizon."""
+        if self.forecasts is None or self.wrist_index is None:
+            return
+        for name, traj in self.forecasts().items():
+            if traj is None or traj is self._paths.get(name) or traj.keypoints is None or len(traj.keypoints) < 2:
+                continue
+            self._paths[name] = traj
+            path = traj.keypoints[: int(2.0 * traj.rate_hz) + 1, self.wrist_index]  # at most 2 s ahead
+            self._strips(f"operator/forecast/{name}/path", [(traj.t0 - t0, path)])
 
     def close(self) -> None:
         """Flush and end the stream (a saved file gets its footer, so readers can index it)."""
