@@ -85,26 +85,56 @@ def positions_to_lie(
     frame = torso_frame(skeleton, positions, up)
     local = frame.to_local(positions)
     bones = skeleton.bone_joints
-    slot = {j: i for i, j in enumerate(bones)}
     lead = positions.shape[:-2]
     frames: dict[int, np.ndarray] = {}
     omegas = np.empty(lead + (len(bones), 3))
     lengths = np.empty(lead + (len(bones),))
-    for j in sorted(bones):
-        seg = local[..., j, :] - local[..., skeleton.base_joint(j), :]
+    # Bone by bone in order of depth, every bone of one depth at once: a bone needs only its
+    # reference bone's frame, which a shallower level has built.
+    for joints, bases, refs, slots in _levels(skeleton):
+        seg = local[..., joints, :] - local[..., bases, :]
         length = np.linalg.norm(seg, axis=-1)
-        if np.any(length < 1e-9):
+        short = length < 1e-9
+        if np.any(short):
+            j = joints[int(np.flatnonzero(short.reshape(-1, len(joints)).any(axis=0))[0])]
             raise PoseError(f"bone ending at '{skeleton.joint_names[j]}' has zero length in some frame; the keypoints coincide")
         d = seg / length[..., None]
-        ref = skeleton.reference_bone(j)
-        f_ref = frames[ref] if ref >= 0 else None
-        d_ref = d if f_ref is None else np.einsum("...ji,...j->...i", f_ref, d)
+        if refs[0] < 0:  # the first level: the chains' first bones, against the torso frame
+            d_ref, f_ref = d, None
+        else:
+            f_ref = np.stack([frames[r] for r in refs], axis=-3)
+            d_ref = np.einsum("...ji,...j->...i", f_ref, d)
         w = lie.min_rotation(np.broadcast_to(_X, d_ref.shape), d_ref)
         r = lie.exp(w)
-        frames[j] = r if f_ref is None else f_ref @ r
-        omegas[..., slot[j], :] = w
-        lengths[..., slot[j]] = length
+        f = r if f_ref is None else f_ref @ r
+        for k, j in enumerate(joints):
+            frames[j] = f[..., k, :, :]
+        omegas[..., slots, :] = w
+        lengths[..., slots] = length
     return omegas, lengths, frame
+
+
+_LEVEL_CACHE: dict[tuple, list] = {}
+
+
+def _levels(skeleton: Skeleton) -> list[tuple[list[int], list[int], list[int], list[int]]]:
+    """The bones grouped by depth below the torso frame: per level (end joints, base joints, reference bones, slots)."""
+    key = (skeleton.name, tuple(skeleton.parents), skeleton.bone_joints)
+    got = _LEVEL_CACHE.get(key)
+    if got is None:
+        bones = skeleton.bone_joints
+        slot = {j: i for i, j in enumerate(bones)}
+        depth: dict[int, int] = {}
+        for j in sorted(bones):  # a bone's reference bone has a smaller joint index
+            ref = skeleton.reference_bone(j)
+            depth[j] = 0 if ref < 0 else depth[ref] + 1
+        got = []
+        for level in range(max(depth.values(), default=-1) + 1):
+            joints = [j for j in sorted(bones) if depth[j] == level]
+            got.append((joints, [skeleton.base_joint(j) for j in joints], [skeleton.reference_bone(j) for j in joints],
+                        [slot[j] for j in joints]))
+        _LEVEL_CACHE[key] = got
+    return got
 
 
 def lie_to_positions(
