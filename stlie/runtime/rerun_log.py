@@ -102,8 +102,9 @@ class RerunLog:
             color = [COLORS.get(name, (200, 200, 60))]
             rec.log(f"robot/{name}/links", rr.LineStrips3D.from_fields(colors=color), static=True)
             rec.log(f"robot/{name}/ee", rr.Points3D.from_fields(colors=color, radii=0.012), static=True)
-            rec.log(f"operator/forecast/{name}", rr.Points3D.from_fields(colors=color, radii=0.02), static=True)
-            rec.log(f"operator/forecast/{name}/path", rr.LineStrips3D.from_fields(colors=color), static=True)
+            if name != "ideal":
+                rec.log(f"operator/forecast/{name}", rr.Points3D.from_fields(colors=color, radii=0.02), static=True)
+                rec.log(f"operator/forecast/{name}/path", rr.LineStrips3D.from_fields(colors=color), static=True)
         rec.log("operator/true_wrist", rr.Points3D.from_fields(colors=[COLORS["ideal"]], radii=0.02), static=True)
         rec.log("operator/skeleton/keypoints", rr.Points3D.from_fields(radii=0.015), static=True)
 
