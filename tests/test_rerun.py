@@ -115,3 +115,29 @@ def test_rerun_targets_and_a_missing_sdk_are_refused_before_a_run(tmp_path):
     assert out.returncode != 0
     assert "pip install 'stlie-teleop[rerun]'" in out.stderr + out.stdout
     assert not (tmp_path / "run.rrd").exists()
+
+
+def test_a_viewer_that_never_answers_costs_the_run_nothing_but_a_note(tmp_path, monkeypatch):
+    _rerun()
+    import json
+    import socket
+
+    with socket.socket() as s:  # a local port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    summary = tmp_path / "summary.json"
+    out = subprocess.run([sys.executable, "-m", "stlie.cli", "run", "--robot", "sim", "--duration", "5", "--no-compare", "--lenient",
+                          "--rerun", f"rerun+http://127.0.0.1:{port}/proxy", "--json", str(summary)],
+                         capture_output=True, text=True, timeout=240, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    s = json.loads(summary.read_text())
+    assert s["compensated"]["tracking_ticks"] > 0
+    assert any("rerun stream not completed" in n for n in s["notes"]), s["notes"]
+
+    from stlie.errors import ConfigError
+    from stlie.runtime.rerun_log import check_target
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(ConfigError, match="needs a display"):
+        check_target("spawn")

@@ -47,7 +47,12 @@ def import_rerun():
 def check_target(target: str) -> None:
     """Refuse a ``--rerun`` target that is none of ``FILE.rrd``, ``spawn`` or a URL, and a missing rerun-sdk, before a run."""
     import_rerun()
-    if target == "spawn" or "://" in target:
+    if target == "spawn":
+        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise ConfigError("--rerun spawn opens rerun's viewer, which needs a display (DISPLAY/WAYLAND_DISPLAY is unset); "
+                              "save a FILE.rrd and open it where there is one (rerun FILE.rrd), or give a running viewer's URL")
+        return
+    if "://" in target:
         return
     if not target.endswith(".rrd"):
         raise ConfigError(f"--rerun {target!r}: give a FILE.rrd to save, 'spawn' for a local viewer, or a viewer's URL "
@@ -205,7 +210,14 @@ class RerunLog:
             path = traj.keypoints[: int(2.0 * traj.rate_hz) + 1, self.wrist_index]  # at most 2 s ahead
             self._strips(f"operator/forecast/{name}/path", [(traj.t0 - t0, path)])
 
-    def close(self) -> None:
-        """Flush and end the stream (a saved file gets its footer, so readers can index it)."""
-        self.rec.flush()
-        self.rec.disconnect()
+    def close(self, timeout_s: float = 5.0) -> str | None:
+        """Flush and end the stream (a saved file gets its footer, so readers can index it); a problem is returned, not raised.
+
+        A viewer that went away (or never answered) must not cost the run its summary.
+        """
+        try:
+            self.rec.flush(timeout_sec=timeout_s)
+            self.rec.disconnect()
+        except Exception as exc:  # noqa: BLE001 - rerun reports a lost viewer as RuntimeError
+            return f"rerun stream not completed: {exc}"
+        return None

@@ -291,9 +291,10 @@ class Session:
                 except Exception as exc:  # keep disconnecting the others
                     print(f"warning: disconnect failed: {exc}", file=sys.stderr)
             self.consumer.close()
-            if self.rerun_log is not None:
-                self.rerun_log.close()
+            rerun_problem = self.rerun_log.close() if self.rerun_log is not None else None
             self.summary = self._summary(self.timing)
+            if rerun_problem:
+                self.summary["notes"].append(rerun_problem)
             self._render()
         return self.summary
 
