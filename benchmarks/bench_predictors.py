@@ -91,6 +91,24 @@ def main() -> None:
                 f50, f99 = _latency(_fixed_work(p50), args.n)
                 rows.append({"method": f"fixed work ({method})", "window": window, "horizon": horizon, "p50_ms": f50, "p99_ms": f99, "parameters": 0,
                              "note": "plain matrix products sized to ST-HRN's p50: the scheduler's share of p99"})
+    # The runtime's whole forecast for the default: tracker keypoints in (to so(3), the model,
+    # its shrinkage), torso-frame keypoints of every forecast frame out, as the predictor thread runs it.
+    from stlie.data.generated_motion import generate
+    from stlie.features import arm_lie_to_torso_keypoints
+    from stlie.runtime.predictor_runner import forecast
+
+    dct = dict(cases)["dctmlp"]
+    kp = generate(4.0, rate_hz=25.0, seed=0).keypoints[:window]
+
+    def runtime_path(horizon):
+        frames, lengths, _, failed = forecast(dct, kp, horizon)
+        assert not failed
+        return arm_lie_to_torso_keypoints(frames, lengths)
+
+    for horizon in (8, 28):
+        p50, p99 = _latency(lambda: runtime_path(horizon), args.n)
+        rows.append({"method": "dctmlp (keypoints in/out)", "window": window, "horizon": horizon, "p50_ms": p50, "p99_ms": p99,
+                     "parameters": dct.model.num_parameters(), "note": "the runtime's forecast: keypoint window in, forecast keypoints out"})
     # Training throughput of the shipped architecture on random windows (forward + backward + Adam).
     model = sthrn.model.train()
     opt = torch.optim.Adam(model.parameters(), 1e-3)
@@ -105,9 +123,9 @@ def main() -> None:
     train_wps = args.train_steps * 32 / (time.perf_counter() - t)
     result = {"machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads for training, 1 for inference",
               "torch": torch.__version__, "latency": rows, "training_windows_per_s": train_wps}
-    print(f"{'method':>18} {'window':>6} {'horizon':>7} {'p50 ms':>8} {'p99 ms':>8} {'params':>9}")
+    print(f"{'method':>26} {'window':>6} {'horizon':>7} {'p50 ms':>8} {'p99 ms':>8} {'params':>9}")
     for r in rows:
-        print(f"{r['method']:>18} {r['window']:>6} {r['horizon']:>7} {r['p50_ms']:8.3f} {r['p99_ms']:8.3f} {r['parameters']:>9,}")
+        print(f"{r['method']:>26} {r['window']:>6} {r['horizon']:>7} {r['p50_ms']:8.3f} {r['p99_ms']:8.3f} {r['parameters']:>9,}")
     print(f"training throughput (batch 32, horizon 26, 2 threads): {train_wps:.0f} windows/s")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
