@@ -28,6 +28,7 @@ import numpy as np
 
 from stlie.errors import ConfigError
 from stlie.runtime.pipeline import torso_keypoints
+from stlie.runtime.trajectory import SIDES
 
 #: Keypoint pairs drawn as bones: (shoulder, elbow), (elbow, wrist) per side, and shoulder to shoulder.
 BONES = ((0, 1), (1, 2), (3, 4), (4, 5), (0, 3))
@@ -85,7 +86,7 @@ class RerunLog:
     def __init__(self, rec, names: Sequence[str], side: str, chain: Callable[[np.ndarray], np.ndarray] | None,
                  t0: Callable[[], float | None], history=None, reference: Callable[[float], np.ndarray | None] | None = None,
                  true_wrist: Callable[[float], np.ndarray | None] | None = None,
-                 forecasts: Callable[[], dict] | None = None, wrist_index: int | None = None, fps: float = 30.0):
+                 forecasts: Callable[[], dict] | None = None, fps: float = 30.0):
         self.rr = rr = import_rerun()
         self.rec = rec
         self.names = list(names)
@@ -95,7 +96,7 @@ class RerunLog:
         self.reference = reference
         self.true_wrist = true_wrist
         self.forecasts = forecasts  #: () -> {arm: newest Trajectory or None}
-        self.wrist_index = wrist_index
+        self.wrist_index = SIDES[side][2]  #: the driving arm's wrist among the six keypoints
         self._paths: dict[str, object] = {}  #: arm -> the trajectory whose path was sent last
         self.period = 1.0 / fps
         self._next = -np.inf
@@ -201,7 +202,7 @@ class RerunLog:
 
     def _forecast_paths(self, t0: float) -> None:
         """Each arm's newest forecast, if new since the last batch: its wrist path over the forecast horizon."""
-        if self.forecasts is None or self.wrist_index is None:
+        if self.forecasts is None:
             return
         for name, traj in self.forecasts().items():
             if traj is None or traj is self._paths.get(name) or traj.keypoints is None or len(traj.keypoints) < 2:

@@ -314,8 +314,7 @@ class Session:
             self.rerun_log = RerunLog(open_stream(self.opts.rerun), [p.name for p in self.pipelines], self.cfg.retarget.arm,
                                       self._fk.chain if self._fk is not None else None, lambda: self.start, self.history,
                                       sc.reference if sc is not None else None, sc.true_wrist if sc is not None else None,
-                                      forecasts=lambda: {p.name: p.runner.latest for p in self.pipelines},
-                                      wrist_index=SIDES[self.cfg.retarget.arm][2])
+                                      forecasts=lambda: {p.name: p.runner.latest for p in self.pipelines})
         parts = [c for c in (self.scorer, self.recorder, self.rerun_log) if c is not None]
         if not parts:
             return None
