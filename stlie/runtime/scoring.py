@@ -96,9 +96,9 @@ class Reference:
     def _lerp(self, values: np.ndarray, t: float) -> np.ndarray | None:
         if not 0.0 <= t <= self.duration:
             return None
-        k = int(np.clip(np.searchsorted(self.times, t) - 1, 0, len(self.times) - 2))
+        k = min(max(int(np.searchsorted(self.times, t)) - 1, 0), len(self.times) - 2)  # scalars: np.clip costs ~3 us each
         t0, t1 = self.times[k], self.times[k + 1]
-        a = float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0))
+        a = min(max(float((t - t0) / (t1 - t0)), 0.0), 1.0)
         return (1 - a) * values[k] + a * values[k + 1]
 
     def joints(self, t: float) -> np.ndarray | None:

@@ -33,9 +33,9 @@ class Recording:
     def at(self, t: float) -> np.ndarray:
         """Keypoints at time t (s from the start), linearly interpolated, clamped at the ends."""
         flat = self.keypoints.reshape(len(self.times), -1)
-        k = int(np.clip(np.searchsorted(self.times, t) - 1, 0, len(self.times) - 2))
+        k = min(max(int(np.searchsorted(self.times, t)) - 1, 0), len(self.times) - 2)  # scalars: np.clip costs ~3 us each
         t0, t1 = self.times[k], self.times[k + 1]
-        a = float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0))
+        a = min(max(float((t - t0) / (t1 - t0)), 0.0), 1.0)
         return ((1 - a) * flat[k] + a * flat[k + 1]).reshape(6, 3)
 
 
