@@ -164,21 +164,19 @@ class MujocoArm:
         T[:3, 3] = data.site_xpos[self._site_id]
         return T
 
+    def _scratch_kinematics(self, q: Sequence[float] | np.ndarray) -> mujoco.MjData:
+        self._fk_data.qpos[:] = self.data.qpos  # other joints (if any) as in the simulation
+        self._fk_data.qpos[self._qadr] = self._vector(q, "fk joint angles")
+        mujoco.mj_kinematics(self.model, self._fk_data)
+        return self._fk_data
+
     def fk_pose(self, q: Sequence[float] | np.ndarray) -> np.ndarray:
         """End-effector pose (4x4) at joint angles ``q``, computed on scratch data."""
-        q = self._vector(q, "fk joint angles")
-        self._fk_data.qpos[:] = self.data.qpos  # other joints (if any) as in the simulation
-        self._fk_data.qpos[self._qadr] = q
-        mujoco.mj_kinematics(self.model, self._fk_data)
-        return self._pose(self._fk_data)
+        return self._pose(self._scratch_kinematics(q))
 
     def fk(self, q: Sequence[float] | np.ndarray) -> np.ndarray:
         """End-effector position (3,) at joint angles ``q``; the simulation is not disturbed."""
-        q = self._vector(q, "fk joint angles")
-        self._fk_data.qpos[:] = self.data.qpos
-        self._fk_data.qpos[self._qadr] = q
-        mujoco.mj_kinematics(self.model, self._fk_data)
-        return self._fk_data.site_xpos[self._site_id].copy()
+        return self._scratch_kinematics(q).site_xpos[self._site_id].copy()
 
     # ----------------------------------------------------------------- viewer
     def open_viewer(self) -> Any:

@@ -101,7 +101,6 @@ class RerunLog:
         self.period = 1.0 / fps
         self._next = -np.inf
         self._frames_after = -np.inf
-        self.logged = 0  #: ticks sent
         rec.log("operator", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec.log("robot", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         for name in ["ideal", *self.names]:  # static styles, merged with the values sent over time
@@ -148,7 +147,6 @@ class RerunLog:
             if t + 1e-9 < self._next:
                 continue
             self._next = t + self.period
-            self.logged += 1
             rt = t - t0
             q_ref = self.reference(t) if self.reference is not None else None
             ee_ref = None

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robots.safety import SafetyState
+from stlie.runtime.sources import interp_row
 from stlie.runtime.ticklog import STATE_CODE, TickRing
 
 BIN_MM = 0.5
@@ -96,10 +97,7 @@ class Reference:
     def _lerp(self, values: np.ndarray, t: float) -> np.ndarray | None:
         if not 0.0 <= t <= self.duration:
             return None
-        k = min(max(int(np.searchsorted(self.times, t)) - 1, 0), len(self.times) - 2)  # scalars: np.clip costs ~3 us each
-        t0, t1 = self.times[k], self.times[k + 1]
-        a = min(max(float((t - t0) / (t1 - t0)), 0.0), 1.0)
-        return (1 - a) * values[k] + a * values[k + 1]
+        return interp_row(self.times, values, t)
 
     def joints(self, t: float) -> np.ndarray | None:
         return self._lerp(self.q, t)

@@ -380,8 +380,7 @@ class Session:
         def true_wrist(t: float):
             return None if self.start is None else ref.wrist(t - self.start)
 
-        fk = self._fk.__call__ if self._fk is not None else self.pipelines[0].ee
-        return Scorer(self.ring, joints, fk, true_wrist, self.opts.warmup_s, dt=1.0 / self.rate, **kw)
+        return Scorer(self.ring, joints, self._fk, true_wrist, self.opts.warmup_s, dt=1.0 / self.rate, **kw)
 
     def _start_monitor(self, stop: threading.Event, start: float) -> threading.Thread | None:
         return start_progress(self, stop, start) if self.opts.progress else None
@@ -456,8 +455,7 @@ class Session:
             true_w = self.scorer.true_wrist(ts) if np.isfinite(ts) else None
         row = [f"{ring.t[i]:.6f}", f"{ring.latency[i]:.4f}"] + fmt(ref) + fmt(true_w if true_w is not None else np.full(3, np.nan))
         for k, p in enumerate(self.pipelines):
-            fk = self._fk or p.ee
-            ee = fk(ring.q[i, k]) if fk is not None else np.full(3, np.nan)
+            ee = self._fk(ring.q[i, k]) if self._fk is not None else np.full(3, np.nan)
             row += [STATES[ring.state[i, k]].value] + fmt(ring.target[i, k]) + fmt(ring.cmd[i, k]) + fmt(ring.q[i, k])
             row += fmt(ring.t_sample[i, k]) + fmt(ring.wrist[i, k]) + fmt(ee)
         return row

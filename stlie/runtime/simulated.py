@@ -59,15 +59,12 @@ class CachedForecaster:
         self.store = store
         self.name, self.min_window, self.max_horizon = forecaster.name, forecaster.min_window, forecaster.max_horizon
         self.predictor = getattr(forecaster, "predictor", forecaster)
-        self.hits = 0
         self._served: tuple | None = None  #: (frames returned last, their store key)
 
     def forecast(self, kp: np.ndarray, horizon: int, t_last: float | None = None):
         key = (self.name, kp.shape, kp.tobytes(), t_last if getattr(self.predictor, "needs_time", False) else None)
         got = self.store.get(key)
-        if got is not None and self._covers(got, horizon):
-            self.hits += 1
-        else:
+        if got is None or not self._covers(got, horizon):
             got = self.store[key] = self.forecaster.forecast(kp, horizon, t_last)
             self.store.pop(("keypoints",) + key, None)
         frames, lengths, fell_back, failed = got

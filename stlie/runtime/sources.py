@@ -32,11 +32,15 @@ class Recording:
 
     def at(self, t: float) -> np.ndarray:
         """Keypoints at time t (s from the start), linearly interpolated, clamped at the ends."""
-        flat = self.keypoints.reshape(len(self.times), -1)
-        k = min(max(int(np.searchsorted(self.times, t)) - 1, 0), len(self.times) - 2)  # scalars: np.clip costs ~3 us each
-        t0, t1 = self.times[k], self.times[k + 1]
-        a = min(max(float((t - t0) / (t1 - t0)), 0.0), 1.0)
-        return ((1 - a) * flat[k] + a * flat[k + 1]).reshape(6, 3)
+        return interp_row(self.times, self.keypoints, t)
+
+
+def interp_row(times: np.ndarray, values: np.ndarray, t: float) -> np.ndarray:
+    """values[k] (any shape per row) linearly interpolated at time t over increasing ``times``, clamped at the ends."""
+    k = min(max(int(np.searchsorted(times, t)) - 1, 0), len(times) - 2)  # scalar clamps: np.clip costs ~3 us each
+    t0, t1 = times[k], times[k + 1]
+    a = min(max(float((t - t0) / (t1 - t0)), 0.0), 1.0)
+    return (1 - a) * values[k] + a * values[k + 1]
 
 
 def _assembly(path: Path, rate_hz: float) -> Recording:
