@@ -13,12 +13,12 @@ from stlie.models.dctmlp import DCTMLP, DCTMLPConfig, NumpyDCTMLP, dct_matrix, p
 from stlie.models.registry import METHODS, get_method, make_predictor, parse_methods
 
 
-def _perturbed(cfg: DCTMLPConfig, seed: int = 0) -> DCTMLP:
+def _perturbed(cfg: DCTMLPConfig, seed: int = 0, scale: float = 0.1) -> DCTMLP:
     torch.manual_seed(seed)
     m = DCTMLP(cfg)
     with torch.no_grad():
         for p in m.parameters():
-            p.add_(0.1 * torch.randn_like(p))
+            p.add_(scale * torch.randn_like(p))
     return m.eval()
 
 
@@ -97,6 +97,36 @@ def test_shrinkage_holds_on_noise_and_keeps_a_good_forecast():
     assert shrinkage.Shrinkage.from_dict(fitted.to_dict()).factors.tolist() == fitted.factors.tolist()
 
 
+def test_source_balanced_shrinkage_does_no_harm_on_the_smaller_source():
+    """One cell, two sources: many windows whose forecast is the truth, few whose forecast goes the
+    wrong way. Pooled, the many outvote the few and the fit keeps the forecast, harming the small
+    source; balanced by source (each by its squared error over its own holding error) it holds."""
+    rng = np.random.default_rng(3)
+    v = rng.normal(scale=0.01, size=(450, 1, 18))
+    v[:, :, ::3] = 0.0
+    ramp = rng.normal(scale=0.3, size=(450, 1, 18)) + np.arange(33)[None, :, None] * v
+    obs, truth = ramp[:, :25], ramp[:, 25:]
+    pred = truth.copy()
+    pred[400:] = 2 * obs[400:, -1:] - truth[400:]  # the small source: mirrored about the last frame
+    groups = np.array(["big"] * 400 + ["small"] * 50)
+    pooled = shrinkage.fit(obs, pred, truth, bins=1, amplitude_bins=1)
+    balanced = shrinkage.fit(obs, pred, truth, bins=1, amplitude_bins=1, groups=groups)
+    rms = lambda f, sel: float(np.sqrt((shrinkage._position_error(f.apply(obs[sel], pred[sel]), _kp(truth[sel])) ** 2).mean()))  # noqa: E731
+    hold = lambda sel: float(np.sqrt((shrinkage._position_error(np.broadcast_to(obs[sel, -1:], truth[sel].shape), _kp(truth[sel])) ** 2).mean()))  # noqa: E731
+    small = groups == "small"
+    assert rms(pooled, small) > 1.5 * hold(small)  # the pooled fit keeps the harmful forecast there
+    assert rms(balanced, small) <= hold(small) * (1 + 1e-9), balanced.factors
+    assert np.all(balanced.factors <= 0.05) and np.all(pooled.factors >= 0.95)
+    with pytest.raises(ValueError, match="one label per window"):
+        shrinkage.fit(obs, pred, truth, groups=groups[:10])
+
+
+def _kp(frames: np.ndarray) -> np.ndarray:
+    from stlie.features import arm_lie_to_torso_keypoints
+
+    return arm_lie_to_torso_keypoints(frames)
+
+
 def test_blend_toward_is_geodesic():
     a = np.zeros((1, 1, 3))
     b = np.array([[[0.0, 0.0, 2.0]]])
@@ -135,3 +165,45 @@ def test_learned_method_refuses_a_checkpoint_of_another_kind():
 
     with pytest.raises(CheckpointError, match="holds a 'sthrn' model"):
         make_predictor("dctmlp", checkpoint="arm_sthrn")
+
+
+def test_short_history_augmentation_edge_pads_like_the_runtime():
+    from stlie.models.predictor import pad_history
+    from stlie.training.trainer import short_history
+
+    obs = torch.randn(64, 25, 18)
+    gen = torch.Generator().manual_seed(0)
+    out = short_history(obs, 1.0, 5, gen)
+    for b in range(64):
+        first = 25 - int(((out[b] == obs[b]).all(-1)).sum())  # the untouched frames are the kept tail
+        assert 5 <= 25 - first <= 24  # at least 5 real frames kept, at least one padded
+        assert torch.equal(out[b], torch.from_numpy(pad_history(obs[b, first:].numpy(), 25)))
+    assert torch.equal(short_history(obs, 0.0, 5, gen), obs)
+
+
+def test_a_model_trained_on_short_histories_forecasts_from_a_padded_window():
+    from stlie.data.normalization import NormStats
+    from stlie.features import get_format
+    from stlie.models.predictor import MIN_HISTORY, LearnedPredictor, pad_history
+    from stlie.runtime.predictor_runner import forecast
+
+    cfg = DCTMLPConfig(input_dim=18, window=24, horizon=8)
+    fmt = get_format("arm_lie")
+    norm = NormStats(np.zeros(18), np.full(18, 0.5), np.arange(18), np.array([], dtype=np.int64), 1e-4)
+    make = lambda frames: LearnedPredictor(_perturbed(cfg, scale=0.02), fmt, norm, 25.0, 8, 32, "dctmlp", history_frames=frames)  # noqa: E731
+    padded, full = make(MIN_HISTORY), make(None)
+    rng = np.random.default_rng(0)
+    short = 0.3 * rng.normal(size=(7, 18))
+    short[:, ::3] = 0.0
+    assert np.allclose(padded.predict(short, 8), full.predict(pad_history(short, 25), 8))
+    with pytest.raises(PoseError, match="needs at least 25"):
+        full.predict(short, 8)
+    with pytest.raises(PoseError, match=f"needs at least {MIN_HISTORY}"):
+        padded.predict(short[:3], 8)
+    # The runtime forecasts from MIN_HISTORY frames with the padded model and holds without it.
+    from stlie.features import arm_lie_to_torso_keypoints
+
+    kp = arm_lie_to_torso_keypoints(short)
+    assert forecast(padded, kp, 8)[0].shape == (9, 18)
+    frames, _, fell_back, _ = forecast(full, kp, 8)
+    assert fell_back and frames.shape == (1, 18)

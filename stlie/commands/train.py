@@ -39,7 +39,7 @@ def main(args: argparse.Namespace) -> int:
         from stlie.training.trainer import fit_shrinkage_into
 
         motion = build(find_data_root(args.data), cfg.data, cfg.model.window + 1 + cfg.horizon)
-        fit_shrinkage_into(args.shrinkage_into, motion.val, cfg.horizon, cfg.name)
+        fit_shrinkage_into(args.shrinkage_into, motion.val, cfg.horizon, cfg.name, motion.val_sources)
         return 0
     if args.out_dir:
         cfg.out_dir = args.out_dir

@@ -51,6 +51,18 @@ def check_window(window: np.ndarray, fmt: MotionFormat, need: int) -> np.ndarray
     return window
 
 
+#: Frames a model trained with ``short_history`` needs before it forecasts (0.2 s at 25 Hz: a
+#: velocity and an acceleration); shorter histories hold the pose.
+MIN_HISTORY = 5
+
+
+def pad_history(window: np.ndarray, frames: int) -> np.ndarray:
+    """(n, D) -> (frames, D): a history shorter than the model's window, edge-padded at its
+    start with its oldest frame (the operator read as still before tracking began)."""
+    missing = frames - len(window)
+    return window if missing <= 0 else np.concatenate([np.repeat(window[:1], missing, axis=0), window])
+
+
 @dataclass
 class BaselinePredictor:
     """Zero velocity (damping None) or damped velocity on the rotation group (damping 1 = constant)."""
@@ -121,6 +133,9 @@ class LearnedPredictor:
     #: calibrated pull toward holding the last pose (None: the raw forecast)
     shrinkage: Shrinkage | None = None
     holds: bool = False
+    #: frames needed before it forecasts (shorter windows are edge-padded); None: a full window.
+    #: Set for checkpoints trained with ``short_history``.
+    history_frames: int | None = None
     _numpy: object = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -137,10 +152,16 @@ class LearnedPredictor:
 
     @property
     def min_window(self) -> int:
+        """Frames the model reads."""
         return self.model.cfg.window + 1
 
+    @property
+    def min_history(self) -> int:
+        """Frames it needs before it forecasts (the runtime holds until then)."""
+        return min(self.history_frames or self.min_window, self.min_window)
+
     def predict(self, window: np.ndarray, horizon: int) -> np.ndarray:
-        window = check_window(window, self.format, self.min_window)
+        window = pad_history(check_window(window, self.format, self.min_history), self.min_window)
         if not 1 <= horizon <= self.max_horizon:
             raise PoseError(f"horizon {horizon} frames is outside 1..{self.max_horizon} (trained on {self.trained_horizon}); lower the latency or retrain with a longer horizon")
         window = window[None, -self.min_window :]
@@ -163,7 +184,7 @@ class LearnedPredictor:
 
     def without_shrinkage(self) -> "LearnedPredictor":
         return LearnedPredictor(self.model, self.format, self.norm, self.rate_hz, self.trained_horizon, self.max_horizon,
-                                f"{self.name}_raw", self.info, self.engine, None)
+                                f"{self.name}_raw", self.info, self.engine, None, history_frames=self.history_frames)
 
 
 #: Older name, kept for callers that type-check against it.
@@ -196,7 +217,8 @@ def load_learned(checkpoint: str, expect_format: str | None = None, engine: str 
         raise CheckpointError(f"checkpoint {checkpoint}: normalisation keeps {norm.dims_used.size} dims but the model reads {cfg.input_dim}")
     shrinkage = Shrinkage.from_dict(ck["shrinkage"]) if shrink and ck.get("shrinkage") else None
     return LearnedPredictor(model, fmt, norm, float(ck["rate_hz"]), int(ck["horizon"]), int(ck.get("max_horizon", 4 * ck["horizon"])),
-                            name=name or kind, info=ck.get("data", {}), engine=engine, shrinkage=shrinkage)
+                            name=name or kind, info=ck.get("data", {}), engine=engine, shrinkage=shrinkage,
+                            history_frames=ck.get("min_history"))
 
 
 def load_sthrn(checkpoint: str = "arm_sthrn", expect_format: str | None = None, engine: str = "auto") -> LearnedPredictor:

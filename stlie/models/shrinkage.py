@@ -114,7 +114,7 @@ def _quantile_edges(x: np.ndarray, bins: int) -> np.ndarray:
 
 
 def fit(windows: np.ndarray, pred: np.ndarray, truth: np.ndarray, bins: int = 6, amplitude_bins: int = 3,
-        min_windows: int = 50, relative: bool = True, floor_m: float = 0.02) -> Shrinkage:
+        min_windows: int = 50, relative: bool = True, floor_m: float = 0.02, groups: np.ndarray | None = None) -> Shrinkage:
     """Fit factors on held-out raw windows (W, T, D), their forecasts (W, H, D) and the truth (W, H, D).
 
     Cells are quantile bins of the roughness, each split by quantiles of the jitter amplitude
@@ -123,6 +123,13 @@ def fit(windows: np.ndarray, pred: np.ndarray, truth: np.ndarray, bins: int = 6,
     holding's error on it (floored at ``floor_m``): a cell mixing a slow, noisy tracker with
     fast mocap then serves both instead of the large mocap errors alone. A cell with under
     ``min_windows`` // 2 windows takes its roughness bin's factors.
+
+    With ``groups`` (a source label per window, e.g. "cmu", "assembly") the objective is
+    instead each source's squared error relative to its own holding error, summed over the
+    sources: sum_g sum_{w in g, cell} e_w(s)^2 / (N_g mean_{w in g} e_w(0)^2) per frame. That is
+    what the evaluation reports (RMS per source against holding), so a cell cannot buy a
+    small mean relative gain with a larger RMS on a source, and the many windows of one
+    source cannot outvote another's harm.
     """
     bins = max(1, min(bins, len(windows) // min_windows))
     amplitude_bins = max(1, min(amplitude_bins, len(windows) // (bins * min_windows)))
@@ -135,7 +142,16 @@ def fit(windows: np.ndarray, pred: np.ndarray, truth: np.ndarray, bins: int = 6,
     truth_kp = arm_lie_to_torso_keypoints(truth)
     last = windows[:, -1:, :]
     errs = np.stack([_position_error(blend_toward(last, pred, s), truth_kp) for s in GRID])  # (G, W, H)
-    if relative:
+    if groups is not None:
+        groups = np.asarray(groups)
+        if groups.shape != (len(windows),):
+            raise ValueError(f"groups needs one label per window ({len(windows)}), got shape {groups.shape}")
+        sq = errs**2
+        for g in np.unique(groups):  # each source's share: its squared error over its own holding MSE per frame
+            sel = groups == g
+            sq[:, sel] /= np.maximum(sq[0, sel].mean(axis=0), 1e-12) * sel.sum()
+        errs = sq  # a cell's mean below is this sum over its windows, divided by the cell's size (same argmin)
+    elif relative:
         errs = errs / np.maximum(errs[0], floor_m)  # GRID[0] = 0: holding
     best = lambda sel: GRID[np.argmin(errs[:, sel].mean(axis=1), axis=0)]  # noqa: E731
     for b in range(bins):

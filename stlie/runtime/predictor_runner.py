@@ -61,7 +61,7 @@ def forecast(predictor, kp: np.ndarray, horizon: int, t_last: float | None = Non
     lengths = np.median(lengths, axis=0)
     if predictor.holds:
         return frames[-1:], lengths, False, False
-    if len(frames) < need:
+    if len(frames) < getattr(predictor, "min_history", need):  # models trained on short histories pad them
         return frames[-1:], lengths, True, False
     try:
         if getattr(predictor, "needs_time", False):

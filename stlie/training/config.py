@@ -87,6 +87,12 @@ class TrainConfig:
     #: Tracker-like input faults in training, on the observed frames only: probability per
     #: window of a held (repeated) frame run and of a one-frame jump.
     input_dropout: float = 0.0
+    #: Probability per training window that its history is cut short: the first k observed
+    #: frames (k uniform, at least MIN_HISTORY left) are replaced by the oldest kept one, as
+    #: the runtime pads a history that has not yet filled the window (start-up, after a gap).
+    #: A checkpoint trained with it forecasts from MIN_HISTORY frames; without, it holds until
+    #: the window is full.
+    short_history: float = 0.0
     #: After training, fit the calibrated shrinkage toward holding (stlie.models.shrinkage) on
     #: the validation windows and store it in the exported checkpoint.
     fit_shrinkage: bool = True
@@ -119,12 +125,13 @@ class TrainConfig:
             ("grad_clip", self.grad_clip, self.grad_clip > 0), ("val_every", self.val_every, self.val_every >= 1),
             ("checkpoint_every", self.checkpoint_every, self.checkpoint_every >= 1), ("threads", self.threads, self.threads >= 0),
             ("input_dropout", self.input_dropout, 0.0 <= self.input_dropout <= 1.0), ("input_noise", self.input_noise, self.input_noise >= 0),
+            ("short_history", self.short_history, 0.0 <= self.short_history <= 1.0),
             ("max_horizon", self.max_horizon, self.max_horizon >= self.horizon), ("model.window", self.model.window, self.model.window >= 2),
             ("model.dropout", self.model.dropout, 0.0 <= self.model.dropout < 1.0), ("lr", self.lr, self.lr > 0),
         ) if not ok]
         if bad:
             raise ConfigError(f"out of range: {', '.join(bad)} (grad_clip, lr > 0; val_every, checkpoint_every >= 1; threads >= 0; "
-                              "input_dropout in [0, 1]; max_horizon >= horizon; model.window >= 2; model.dropout in [0, 1))")
+                              "input_dropout, short_history in [0, 1]; max_horizon >= horizon; model.window >= 2; model.dropout in [0, 1))")
         if self.time_scale < 1.0:
             raise ConfigError(f"time_scale is a factor >= 1 (windows are resampled at speeds 1/f..f), not {self.time_scale}")
         if self.loss not in ("bone_weighted", "l2"):

@@ -37,6 +37,7 @@ class MotionSet:
     val: list[np.ndarray]
     description: dict = field(default_factory=dict)  #: what went in, for the checkpoint and the logs
     train_sources: list[str] | None = None  #: source of each training sequence ("cmu", "assembly", "generated")
+    val_sources: list[str] | None = None  #: the same for each validation sequence
 
 
 def _resample_positions(kp: np.ndarray, src_hz: float, dst_hz: float) -> np.ndarray:
@@ -141,10 +142,10 @@ def build_arm(root: Path, cfg: DataConfig, min_frames: int) -> MotionSet:
             sources += [name.split("/")[0]] * len(pieces)
         return out, sources
 
-    (train_f, train_src), (val_f, _) = to_feats(train, "train"), to_feats(val, "val")
+    (train_f, train_src), (val_f, val_src) = to_feats(train, "train"), to_feats(val, "val")
     desc["split_at_jumps"] = {**cuts, "max_step_rad": MAX_FRAME_STEP}
     desc.update({"kind": "arm", "rate_hz": cfg.rate_hz, "licences": "CMU mocap (free for research and products, not resold as data); assembly data MIT"})
-    return MotionSet(ARM_LIE, train_f, val_f, desc, train_src)
+    return MotionSet(ARM_LIE, train_f, val_f, desc, train_src, val_src)
 
 
 def validation_by_source(root: Path, cfg: DataConfig, min_frames: int) -> dict[str, list[np.ndarray]]:

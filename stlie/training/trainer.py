@@ -25,6 +25,7 @@ from stlie.checkpoint import load_checkpoint, save_checkpoint
 from stlie.errors import ConfigError
 from stlie.models.loss import chain_dim_weights, make_loss_weights, rotation_of_dims, weighted_error, weighted_l2
 from stlie.models.dctmlp import DCTMLP, DCTMLPConfig
+from stlie.models.predictor import MIN_HISTORY
 from stlie.models.sthrn import STHRN, STHRNConfig
 from stlie.training.config import DataConfig, ModelConfig, TrainConfig
 from stlie.training.sequences import MotionSet, build, layout_and_weights, model_norm
@@ -109,6 +110,20 @@ def input_faults(obs: torch.Tensor, p: float, gen: torch.Generator | None = None
     return obs
 
 
+def short_history(obs: torch.Tensor, p: float, min_history: int, gen: torch.Generator | None = None) -> torch.Tensor:
+    """With probability p per window [B, T, D], keep only its last n frames (n uniform in
+    min_history..T-1) and edge-pad the rest with the oldest kept frame: what
+    :func:`stlie.models.predictor.pad_history` feeds a model before its window has filled."""
+    B, T, _ = obs.shape
+    if p <= 0 or T - 1 < min_history:
+        return obs
+    cut = torch.rand(B, generator=gen) < p
+    keep = torch.randint(min_history, T, (B,), generator=gen)
+    first = torch.where(cut, T - keep, torch.zeros_like(keep))  # index of the oldest kept frame
+    idx = torch.maximum(torch.arange(T)[None, :], first[:, None])
+    return torch.gather(obs, 1, idx[:, :, None].expand(-1, -1, obs.shape[-1]))
+
+
 def build_model(cfg: TrainConfig, input_dim: int, layout, frozen_dims: list[int]):
     """The model a training config asks for (``model.kind``)."""
     m = cfg.model
@@ -137,20 +152,28 @@ def _learning_keys(config: dict) -> dict:
     return {k: v for k, v in config.items() if k not in RUNTIME_KEYS}
 
 
-def fit_shrinkage_into(path: str | os.PathLike, val: list[np.ndarray], horizon: int, name: str = "") -> dict | None:
-    """Fit :mod:`stlie.models.shrinkage` for the model in ``path`` on raw validation sequences and store it there."""
+def fit_shrinkage_into(path: str | os.PathLike, val: list[np.ndarray], horizon: int, name: str = "",
+                       sources: list[str] | None = None) -> dict | None:
+    """Fit :mod:`stlie.models.shrinkage` for the model in ``path`` on raw validation sequences and store it there.
+
+    With ``sources`` (one label per sequence) every source counts equally in the fit, each
+    by its squared error relative to its own holding error (see ``shrinkage.fit``)."""
     from stlie.evaluation.arm import windows_from
     from stlie.models import shrinkage
     from stlie.models.predictor import load_learned
 
     p = load_learned(str(path), shrink=False)
-    try:
-        wins = windows_from(val, p.min_window + horizon, 3)
-    except ValueError:
+    length = p.min_window + horizon
+    labels = sources if sources is not None else [""] * len(val)
+    keep = [k for k, s in enumerate(val) if len(s) >= length]
+    if not keep:
         return None
+    per_seq = [windows_from([val[k]], length, 3) for k in keep]
+    wins = np.concatenate(per_seq)
+    groups = np.concatenate([[labels[k]] * len(w) for k, w in zip(keep, per_seq)]) if sources is not None else None
     obs, truth = wins[:, : p.min_window], wins[:, p.min_window :]
     pred = np.concatenate([p.predict_batch(obs[i : i + 256], horizon) for i in range(0, len(obs), 256)])
-    fitted = shrinkage.fit(obs, pred, truth)
+    fitted = shrinkage.fit(obs, pred, truth, groups=groups)
     ck = load_checkpoint(str(path))
     ck["shrinkage"] = fitted.to_dict()
     save_checkpoint(path, ck)
@@ -288,6 +311,7 @@ class Trainer:
             "rate_hz": self.cfg.data.rate_hz,
             "horizon": self.cfg.horizon,
             "max_horizon": self.cfg.max_horizon,
+            "min_history": MIN_HISTORY if self.cfg.short_history > 0 else None,  # padded short histories: trained on them
             "data": self.motion.description,
             "train_config": self.cfg.to_dict(),
             "step": self.step,
@@ -308,7 +332,7 @@ class Trainer:
         path = Path(checkpoint) if checkpoint is not None else self.out / "best.pt"
         if not path.is_file():
             return None
-        return fit_shrinkage_into(path, self.motion.val, self.cfg.horizon, self.cfg.name)
+        return fit_shrinkage_into(path, self.motion.val, self.cfg.horizon, self.cfg.name, self.motion.val_sources)
 
     # --- loop ---------------------------------------------------------------------------
     def _lr(self) -> float:
@@ -321,6 +345,7 @@ class Trainer:
             obs = obs + self.cfg.input_noise * torch.randn_like(obs) * (self.weights > 0)
         if train:
             obs = input_faults(obs, self.cfg.input_dropout)
+            obs = short_history(obs, self.cfg.short_history, MIN_HISTORY)
         target = batch[:, self.cfg.model.window + 1 :]
         w = self.horizon_w if frame_weights is None else frame_weights
         pred = model(obs, len(w))
