@@ -10,13 +10,16 @@ data:
   assembly_val_task: 4
   mirror: true
   generated_minutes: 60
+  # Each source's share of the training windows. In proportion to length the generated hour
+  # would be 87% of them and the 3 minutes of CMU training mocap 5%: real motion weighted up.
+  source_weights: {cmu: 1.0, assembly: 1.0, generated: 2.0}
 model:
   kind: dctmlp
-  window: 24            # 25 observed frames (1 s)
+  window: 49            # 50 observed frames (2 s): a gesture's last cycle fits in it
   width: 64
   blocks: 16
   dropout: 0.0
-steps: 3000
+steps: 6000
 batch_size: 64
 lr: 0.001
 lr_decay: 0.02
@@ -28,6 +31,7 @@ horizon_weighting: inverse_zero_velocity
 time_scale: 1.25
 input_noise: 0.01
 input_dropout: 0.1
+short_history: 0.2    # forecasts from 0.2 s of history (edge-padded) instead of waiting 2 s for a full window
 weight_decay: 0.0001
 val_every: 250
 checkpoint_every: 250

@@ -94,9 +94,11 @@ def _arm(args, root) -> tuple[str, dict]:
     header = ["source", "method"] + [f"{h} ms" for h in arm.HORIZONS_MS]
     rows, js = [], {"protocol": "arm validation split, wrist position RMS error (mm), stride 5", "results": {}}
     preds = _methods(args, "arm_lie")
+    # every method on the same windows: as long as the longest-reading model needs (each reads its own tail of it)
+    observed = max([25] + [p.min_window for p in preds if hasattr(p, "min_window")])
     for source, seqs in sources.items():
         for p in preds:
-            r = arm.evaluate(p, seqs, cfg.data.rate_hz, observed=max(25, p.min_window), stride=5)
+            r = arm.evaluate(p, seqs, cfg.data.rate_hz, observed=observed, stride=5)
             rows.append([source, p.name] + r.wrist_rms_mm)
             js["results"].setdefault(source, {})[p.name] = {"wrist_rms_mm": r.wrist_rms_mm, "wrist_mean_mm": r.wrist_mm, "windows": r.windows}
     return "### Wrist position RMS error (mm) on the held-out arm sequences\n\n" + markdown_table(header, rows), js

@@ -39,8 +39,9 @@ def evaluate(predictor, seqs: list[np.ndarray], rate_hz: float = 25.0, observed:
     horizon = max(frames)
     wins = windows_from(seqs, observed + horizon, stride)
     obs, truth = wins[:, :observed], wins[:, observed:]
-    if hasattr(predictor, "predict_batch") and predictor.min_window == observed:
-        pred = np.concatenate([predictor.predict_batch(obs[i : i + 256], horizon) for i in range(0, len(obs), 256)])
+    if hasattr(predictor, "predict_batch") and predictor.min_window <= observed:  # its own tail of each window, as predict reads it
+        tail = obs[:, observed - predictor.min_window :]
+        pred = np.concatenate([predictor.predict_batch(tail[i : i + 256], horizon) for i in range(0, len(obs), 256)])
     else:
         pred = np.stack([predictor.predict(o, horizon) for o in obs])
     kp_p, kp_t = arm_lie_to_torso_keypoints(pred), arm_lie_to_torso_keypoints(truth)
