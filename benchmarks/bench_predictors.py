@@ -2,7 +2,7 @@
 
     python benchmarks/bench_predictors.py --out runs/bench/predictors.json
 
-Latency is measured at the runtime's window (the model's 25 frames) for the horizons the
+Latency is measured at each model's full window (ST-HRN 25 frames, the DCT-MLP 50) for the horizons the
 runtime asks for: 8 frames (200 ms latency + lead + margin) and 28 frames (1000 ms).
 "sthrn" is the runtime's path (the NumPy forward pass, ``stlie.models.sthrn_numpy``);
 "sthrn (torch)" the same model in torch.
@@ -75,7 +75,8 @@ def main() -> None:
     rng = np.random.default_rng(0)
     rows = []
     sthrn = make_predictor("sthrn", "arm_lie", checkpoint=args.checkpoint)
-    window = sthrn.min_window
+    dct_window = make_predictor("dctmlp", "arm_lie", checkpoint=args.dct_checkpoint).min_window
+    window = max(sthrn.min_window, dct_window)  # a full window for every model; each reads its own tail
     obs = sthrn.norm.mean + 0.1 * rng.normal(size=(window, sthrn.norm.dim))
     cases = [(m, make_predictor(m, "arm_lie")) for m in ("none", "constant_velocity", "damped_velocity")]
     cases += [("sthrn", sthrn),  # the runtime's path: NumPy at batch 1
@@ -86,10 +87,10 @@ def main() -> None:
         params = p.model.num_parameters() if hasattr(p, "model") else 0
         for horizon in (8, 28):
             p50, p99 = _latency(lambda: p.predict(obs, horizon), args.n)
-            rows.append({"method": method, "window": window, "horizon": horizon, "p50_ms": p50, "p99_ms": p99, "parameters": params})
+            rows.append({"method": method, "window": min(window, p.min_window), "horizon": horizon, "p50_ms": p50, "p99_ms": p99, "parameters": params})
             if method in ("sthrn", "dctmlp"):
                 f50, f99 = _latency(_fixed_work(p50), args.n)
-                rows.append({"method": f"fixed work ({method})", "window": window, "horizon": horizon, "p50_ms": f50, "p99_ms": f99, "parameters": 0,
+                rows.append({"method": f"fixed work ({method})", "window": p.min_window, "horizon": horizon, "p50_ms": f50, "p99_ms": f99, "parameters": 0,
                              "note": "plain matrix products sized to ST-HRN's p50: the scheduler's share of p99"})
     # The runtime's whole forecast for the default: tracker keypoints in (to so(3), the model,
     # its shrinkage), torso-frame keypoints of every forecast frame out, as the predictor thread runs it.
@@ -98,7 +99,7 @@ def main() -> None:
     from stlie.runtime.predictor_runner import forecast
 
     dct = dict(cases)["dctmlp"]
-    kp = generate(4.0, rate_hz=25.0, seed=0).keypoints[:window]
+    kp = generate(4.0, rate_hz=25.0, seed=0).keypoints[:dct.min_window]
 
     def runtime_path(horizon):
         frames, lengths, _, failed = forecast(dct, kp, horizon)
@@ -107,16 +108,17 @@ def main() -> None:
 
     for horizon in (8, 28):
         p50, p99 = _latency(lambda: runtime_path(horizon), args.n)
-        rows.append({"method": "dctmlp (keypoints in/out)", "window": window, "horizon": horizon, "p50_ms": p50, "p99_ms": p99,
+        rows.append({"method": "dctmlp (keypoints in/out)", "window": dct.min_window, "horizon": horizon, "p50_ms": p50, "p99_ms": p99,
                      "parameters": dct.model.num_parameters(), "note": "the runtime's forecast: keypoint window in, forecast keypoints out"})
     # Training throughput of the shipped architecture on random windows (forward + backward + Adam).
     model = sthrn.model.train()
     opt = torch.optim.Adam(model.parameters(), 1e-3)
-    batch = torch.randn(32, window + 26, model.cfg.input_dim)
+    w = sthrn.min_window
+    batch = torch.randn(32, w + 26, model.cfg.input_dim)
     torch.set_num_threads(2)
     t = time.perf_counter()
     for _ in range(args.train_steps):
-        loss = (model(batch[:, :window], 26) - batch[:, window:]).pow(2).mean()
+        loss = (model(batch[:, :w], 26) - batch[:, w:]).pow(2).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
