@@ -151,11 +151,12 @@ class NumpyDCTMLP:
         last = obs[-1]
         c = self.dct_obs @ obs - self.dct_ones[:, None] * last[None, :]
         z = c @ self.w_in + self.b_in
-        for w, b, gamma, beta, eps in self.blocks:
+        inv_c = 1.0 / z.shape[1]
+        for w, b, gamma, beta, eps in self.blocks:  # LayerNorm by bare sums: ndarray.mean's wrapper costs as much as the sum
             y = w @ z + b
-            mu = y.mean(axis=1, keepdims=True)
-            var = ((y - mu) ** 2).mean(axis=1, keepdims=True)
-            z = z + (y - mu) / np.sqrt(var + eps) * gamma + beta
+            y -= np.add.reduce(y, axis=1, keepdims=True) * inv_c
+            var = np.add.reduce(y * y, axis=1, keepdims=True) * inv_c
+            z = z + y / np.sqrt(var + eps) * gamma + beta
         y = self.dct[:, N:].T @ (z @ self.w_out + self.b_out)
         return y + last
 

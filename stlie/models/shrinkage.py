@@ -60,7 +60,7 @@ def jitter_amplitude(windows: np.ndarray) -> np.ndarray:
 def blend_toward(last: np.ndarray, pred: np.ndarray, s: np.ndarray) -> np.ndarray:
     """last (..., 1, D), pred (..., H, D), s broadcastable to (..., H) -> (..., H, D) on SO(3) per triplet."""
     shape = pred.shape
-    r0 = lie.exp(np.broadcast_to(last, shape).reshape(shape[:-1] + (-1, 3)))
+    r0 = lie.exp(np.asarray(last, dtype=float).reshape(last.shape[:-1] + (-1, 3)))  # once per window; broadcast over H
     step = lie.log(np.swapaxes(r0, -1, -2) @ lie.exp(pred.reshape(shape[:-1] + (-1, 3))))
     s = np.broadcast_to(np.asarray(s, dtype=float), shape[:-1])
     return lie.log(r0 @ lie.exp(s[..., None, None] * step)).reshape(shape)
@@ -90,9 +90,14 @@ class Shrinkage:
     def apply(self, windows: np.ndarray, pred: np.ndarray) -> np.ndarray:
         """Raw windows (B, T, D) and forecasts (B, H, D) -> shrunk forecasts; only so(3) formats (rot_start 0)."""
         s = self.factor(windows, pred.shape[-2])
-        if np.all(s >= 1.0):
+        move = s < 1.0
+        if not move.any():
             return pred
-        return blend_toward(windows[..., -1:, :], pred, s)
+        # only the frames it moves (a clean window keeps most of its forecast untouched)
+        out = np.array(pred, dtype=float)
+        last = np.broadcast_to(windows[..., -1:, :], pred.shape)[move]
+        out[move] = blend_toward(last[:, None, :], out[move][:, None, :], s[move][:, None])[:, 0]
+        return out
 
     def to_dict(self) -> dict:
         return {"noise_edges": [float(x) for x in self.noise_edges], "amplitude_edges": [float(x) for x in self.amplitude_edges],
