@@ -25,11 +25,12 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="runs/bench/sweep.json")
     ap.add_argument("--report", help="also write the sweep's report here")
+    ap.add_argument("--checkpoint", help="checkpoint of the learned method (default: the bundled one), e.g. to time an earlier model on the same machine")
     args = ap.parse_args()
     from stlie.evaluation.robot_sweep import SweepSpec, machine, parse_latencies, run_sweep
 
     spec = SweepSpec(latencies_ms=parse_latencies(args.latencies), methods=args.methods.split(","), robot=args.robot,
-                     duration_s=args.duration, workers=args.workers)
+                     duration_s=args.duration, workers=args.workers, checkpoint=args.checkpoint)
     t0 = time.perf_counter()
     results = run_sweep(spec, progress=sys.stderr.isatty())
     wall = time.perf_counter() - t0
