@@ -3,7 +3,9 @@
 ``predict(window, horizon)`` takes raw frames ``(T, D)`` of a motion format (radians; see
 ``stlie.features``) and returns ``(horizon, D)`` at the format's model rate. Every predictor
 also says ``name``, ``format``, ``rate_hz``, ``min_window`` (frames it needs), ``max_horizon``
-and ``holds`` (True when its forecast is the last frame itself, so callers may skip the work).
+and ``holds`` (True when its forecast is the last frame itself, so callers may skip the work);
+optionally ``min_history``, fewer frames than ``min_window`` from which it already forecasts
+(learned models trained with ``short_history`` edge-pad such a window).
 
 Learned predictors wrap a checkpoint of any model kind in :data:`MODEL_KINDS` (ST-HRN, the
 DCT-MLP). Single-window predictions (the runtime's) run a NumPy forward pass where the model
