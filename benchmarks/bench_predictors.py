@@ -75,13 +75,13 @@ def main() -> None:
     rng = np.random.default_rng(0)
     rows = []
     sthrn = make_predictor("sthrn", "arm_lie", checkpoint=args.checkpoint)
-    dct_window = make_predictor("dctmlp", "arm_lie", checkpoint=args.dct_checkpoint).min_window
-    window = max(sthrn.min_window, dct_window)  # a full window for every model; each reads its own tail
+    dct = make_predictor("dctmlp", "arm_lie", checkpoint=args.dct_checkpoint)
+    window = max(sthrn.min_window, dct.min_window)  # a full window for every model; each reads its own tail
     obs = sthrn.norm.mean + 0.1 * rng.normal(size=(window, sthrn.norm.dim))
     cases = [(m, make_predictor(m, "arm_lie")) for m in ("none", "constant_velocity", "damped_velocity")]
     cases += [("sthrn", sthrn),  # the runtime's path: NumPy at batch 1
               ("sthrn (torch)", make_predictor("sthrn", "arm_lie", checkpoint=args.checkpoint, engine="torch")),
-              ("dctmlp", make_predictor("dctmlp", "arm_lie", checkpoint=args.dct_checkpoint)),  # NumPy, with its shrinkage
+              ("dctmlp", dct),  # NumPy, with its shrinkage
               ("dctmlp (torch)", make_predictor("dctmlp", "arm_lie", checkpoint=args.dct_checkpoint, engine="torch"))]
     for method, p in cases:
         params = p.model.num_parameters() if hasattr(p, "model") else 0
@@ -98,7 +98,6 @@ def main() -> None:
     from stlie.features import arm_lie_to_torso_keypoints
     from stlie.runtime.predictor_runner import forecast
 
-    dct = dict(cases)["dctmlp"]
     kp = generate(4.0, rate_hz=25.0, seed=0).keypoints[:dct.min_window]
 
     def runtime_path(horizon):

@@ -164,13 +164,12 @@ def fit_shrinkage_into(path: str | os.PathLike, val: list[np.ndarray], horizon: 
 
     p = load_learned(str(path), shrink=False)
     length = p.min_window + horizon
-    labels = sources if sources is not None else [""] * len(val)
     keep = [k for k, s in enumerate(val) if len(s) >= length]
     if not keep:
         return None
     per_seq = [windows_from([val[k]], length, 3) for k in keep]
     wins = np.concatenate(per_seq)
-    groups = np.concatenate([[labels[k]] * len(w) for k, w in zip(keep, per_seq)]) if sources is not None else None
+    groups = np.concatenate([[sources[k]] * len(w) for k, w in zip(keep, per_seq)]) if sources is not None else None
     obs, truth = wins[:, : p.min_window], wins[:, p.min_window :]
     pred = np.concatenate([p.predict_batch(obs[i : i + 256], horizon) for i in range(0, len(obs), 256)])
     fitted = shrinkage.fit(obs, pred, truth, groups=groups)
