@@ -9,12 +9,19 @@ acceleration, max step) and counts how often each one fired.
 The acceleration limit also caps the speed toward each joint limit to what can
 still be braked to rest before reaching it, so clamping at a limit never needs
 an infinite deceleration. Call :meth:`SafetyLayer.step` once per control period.
+
+One layer can guard several arms of the same robot config at once (``arms=N``,
+:meth:`SafetyLayer.step_arms`): every arm keeps its own state and counters and gets exactly
+the commands a layer of its own would give (``tests/test_safety.py`` checks it), but the
+arithmetic runs once over all of them. A run with a compensated and an uncompensated arm,
+or a sweep with five, then pays the per-call cost of NumPy once per tick instead of per arm.
 """
 
 from __future__ import annotations
 
 import collections
 import enum
+import math
 from typing import Callable, Sequence
 
 import numpy as np
@@ -116,13 +123,16 @@ def brake(prev: np.ndarray, prev_velocity: np.ndarray, max_acceleration: np.ndar
     return prev + np.sign(prev_velocity) * speed * dt
 
 
-def approach(prev: np.ndarray, target: np.ndarray, speed: float, dt: float) -> np.ndarray:
-    """One tick along the straight joint-space line to ``target``, the fastest joint at ``speed`` rad/s."""
+def approach(prev: np.ndarray, target: np.ndarray, speed, dt: float) -> np.ndarray:
+    """One tick along the straight joint-space line to ``target``, the fastest joint at ``speed`` rad/s.
+
+    Rows of (arms, n) arrays are separate arms (``speed`` then one value per arm).
+    """
     delta = target - prev
-    dist = float(np.max(np.abs(delta))) if delta.size else 0.0
-    if dist <= speed * dt:
-        return target.copy()
-    return prev + delta * (speed * dt / dist)
+    dist = _max(np.abs(delta), axis=-1, keepdims=True) if delta.size else np.zeros(delta.shape[:-1] + (1,))
+    reach = np.asarray(speed, dtype=float)[..., None] * dt
+    there = dist <= reach
+    return np.where(there, target, prev + delta * (reach / np.where(there, 1.0, dist)))
 
 
 def box_distance(p: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
@@ -141,31 +151,51 @@ def braking_distance(speed: np.ndarray, max_acceleration: np.ndarray, dt: float)
 
 
 # --------------------------------------------------------------------------- the layer
+#: State codes of the per-arm state array, in SafetyState order (the tick log's codes too).
+_STATES = list(SafetyState)
+_STARTUP, _TRACKING, _HOLDING, _STOPPED = (_STATES.index(s) for s in
+                                           (SafetyState.STARTUP, SafetyState.TRACKING, SafetyState.HOLDING, SafetyState.STOPPED))
+COUNTERS = ("non_finite", "no_target", "joint_limit", "velocity", "acceleration", "step", "workspace", "startup", "holding", "stopped")
+_C = {k: i for i, k in enumerate(COUNTERS)}
+#: counter column of the ticks spent in each state (-1: tracking, not counted)
+_STATE_COUNTER = np.array([_C[s.value] if s != SafetyState.TRACKING else -1 for s in _STATES])
+
+
 class SafetyLayer:
-    """Stateful safety filter: one :meth:`step` per control tick turns a target into the command to send."""
+    """Stateful safety filter: one :meth:`step` per control tick turns a target into the command to send.
+
+    With ``arms=N`` it guards N arms of one robot config: :meth:`step_arms` takes one target,
+    data age and measured pose per arm; :meth:`arm` gives one arm's state, counters and events.
+    """
 
     def __init__(
         self,
         config: RobotConfig,
         dt: float,
-        ee_position: Callable[[np.ndarray], np.ndarray] | None = None,
+        ee_position: Callable[[np.ndarray], np.ndarray] | Sequence[Callable[[np.ndarray], np.ndarray]] | None = None,
         workspace_min: Sequence[float] | None = None,
         workspace_max: Sequence[float] | None = None,
         workspace_margin: float = WORKSPACE_MARGIN,
+        arms: int = 1,
     ) -> None:
         """
         Args:
             config: limits come from ``config.lower_limits/upper_limits`` and ``config.safety``.
             dt: control period, s.
             ee_position: optional forward kinematics q -> end-effector position (m); enables the box check.
+                One function for every arm, or one per arm.
             workspace_min, workspace_max: the box (m, robot base frame); default ``config.retarget.workspace_*``.
             workspace_margin: room (m) added on every side of the box.
+            arms: how many arms this layer guards.
         """
         if not dt > 0:
             raise ConfigError(f"safety layer: dt must be positive, got {dt}")
+        if int(arms) < 1:
+            raise ConfigError(f"safety layer: arms must be at least 1, got {arms}")
         s = config.safety
         n = len(config.joint_names)
         self.n = n
+        self.arms = int(arms)
         self.dt = float(dt)
         self.lower = np.asarray(config.lower_limits, dtype=float)
         self.upper = np.asarray(config.upper_limits, dtype=float)
@@ -183,7 +213,8 @@ class SafetyLayer:
         self.max_acceleration = amax
         # Beyond this distance from a joint limit the braking cap of the acceleration clamp cannot
         # bind (|velocity| <= max_velocity, one tick adds at most a*dt): the clamp skips it there.
-        self._far = braking_distance(self.max_velocity + amax * self.dt, amax, self.dt) * 1.01 + 1e-9
+        far = braking_distance(self.max_velocity + amax * self.dt, amax, self.dt) * 1.01 + 1e-9
+        self._upper_far, self._lower_far = self.upper - far, self.lower + far
         # braking_speed with its constants folded, for distances >= 0 (finite limits; else the general form)
         if _all(np.isfinite(amax)):
             adt, c = amax * self.dt, 2.0 / (amax * self.dt * self.dt)
@@ -193,46 +224,100 @@ class SafetyLayer:
         self.hold_after_s = float(s.hold_after_s)
         self.stop_after_s = float(s.stop_after_s)
         self.startup_speed = float(s.startup_speed)
-        self._ee = ee_position
+        self._startup_cap = np.minimum(self.max_velocity, self.startup_speed)
+        self._startup_accel = float(np.min(self.max_acceleration))
+        ees = [ee_position] * self.arms if ee_position is None or callable(ee_position) else list(ee_position)
+        if len(ees) != self.arms:
+            raise ConfigError(f"safety layer: {len(ees)} end-effector functions for {self.arms} arms")
+        self._ee = ees[0]
+        # per arm (None: that arm has no end effector, so no box check)
+        self._ees = None if all(f is None for f in ees) else ees
         lo = config.retarget.workspace_min if workspace_min is None else workspace_min
         hi = config.retarget.workspace_max if workspace_max is None else workspace_max
         self.workspace_min = np.asarray(lo, dtype=float) - workspace_margin
         self.workspace_max = np.asarray(hi, dtype=float) + workspace_margin
-        self.events: collections.deque[tuple[float, str, str]] = collections.deque(maxlen=256)
+        self._rows = np.arange(self.arms)
+        self._events = [collections.deque(maxlen=256) for _ in range(self.arms)]
+        self._counts = np.zeros((self.arms, len(COUNTERS)), dtype=np.int64)
+        self._code = np.zeros(self.arms, dtype=np.int64)
+        self._startup_since = np.full(self.arms, np.nan)
+        self._target_speed = np.zeros(self.arms)
+        self._approached = np.zeros(self.arms, dtype=bool)
+        self._has_prev = np.zeros(self.arms, dtype=bool)
+        self._prev = np.zeros((self.arms, n))
+        self._vel = np.zeros((self.arms, n))
+        self._prev_box_dist = np.zeros(self.arms)
+        self._has_last_goal = np.zeros(self.arms, dtype=bool)
+        self._last_goal = np.zeros((self.arms, n))
+        self._goal_velocity = np.zeros((self.arms, n))
         self.reset()
 
-    def reset(self) -> None:
-        """Forget the previous command: the next step starts up from the robot's pose again."""
-        self._state = SafetyState.STARTUP
-        self._startup_since: float | None = None
-        self._target_speed = 0.0
-        self._approached = False
-        self._prev: np.ndarray | None = None
-        self._vel = np.zeros(self.n)
-        self._prev_box_dist = 0.0
-        self._goal: np.ndarray | None = None
-        self._last_goal: np.ndarray | None = None
-        self._goal_velocity = np.zeros(self.n)
-        self.counters = dict.fromkeys(
-            ("non_finite", "no_target", "joint_limit", "velocity", "acceleration", "step", "workspace",
-             "startup", "holding", "stopped"), 0
-        )
+    def reset(self, arm: int | None = None) -> None:
+        """Forget the previous command (of every arm, or of ``arm``): the next step starts up from the robot's pose again."""
+        k = slice(None) if arm is None else arm
+        self._code[k] = _STARTUP
+        self._startup_since[k] = np.nan
+        self._target_speed[k] = 0.0
+        self._approached[k] = False
+        self._has_prev[k] = False
+        self._vel[k] = 0.0
+        self._prev_box_dist[k] = 0.0
+        self._has_last_goal[k] = False
+        self._goal_velocity[k] = 0.0
+        self._counts[k] = 0
+        self._started = False
+
+    # ----------------------------------------------------------------------- views
+    def _one(self) -> int:
+        if self.arms != 1:
+            raise SafetyError(f"this safety layer guards {self.arms} arms: use step_arms() and arm(k)")
+        return 0
 
     @property
     def state(self) -> SafetyState:
-        return self._state
+        return self.state_of(self._one())
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """How often each clamp fired and how many ticks were spent outside tracking (a copy)."""
+        return self.counters_of(self._one())
+
+    @property
+    def events(self) -> collections.deque:
+        """(time, old state, new state) of the latest state changes."""
+        return self._events[self._one()]
 
     @property
     def last_command(self) -> np.ndarray | None:
-        return None if self._prev is None else self._prev.copy()
+        return self.last_command_of(self._one())
 
     @property
     def last_velocity(self) -> np.ndarray:
-        return self._vel.copy()
+        return self._vel[self._one()].copy()
+
+    def state_of(self, arm: int) -> SafetyState:
+        return _STATES[int(self._code[arm])]
+
+    @property
+    def state_codes(self) -> np.ndarray:
+        """Every arm's state as its index in ``list(SafetyState)`` (a view: do not write)."""
+        return self._code
+
+    def counters_of(self, arm: int) -> dict[str, int]:
+        return dict(zip(COUNTERS, self._counts[arm].tolist()))
+
+    def last_command_of(self, arm: int) -> np.ndarray | None:
+        return self._prev[arm].copy() if self._has_prev[arm] else None
+
+    def arm(self, k: int) -> "ArmSafety":
+        """Arm ``k``'s view: its state, counters, events and last command."""
+        if not 0 <= k < self.arms:
+            raise IndexError(f"arm {k} of a safety layer for {self.arms} arms")
+        return ArmSafety(self, k)
 
     # ----------------------------------------------------------------------- tick
     def step(self, target: np.ndarray | None, now: float, data_age: float, current: np.ndarray) -> np.ndarray:
-        """The command to send this tick.
+        """The command to send this tick (a one-arm layer).
 
         Args:
             target: desired joint angles (rad) or None when there is none this tick.
@@ -240,79 +325,180 @@ class SafetyLayer:
             data_age: age (s) of the newest operator data behind ``target``.
             current: the robot's measured joint angles (rad).
         """
+        self._one()
         current = np.asarray(current, dtype=float)
         if current.shape != (self.n,):
             raise SafetyError(f"safety layer: current pose must have shape ({self.n},), got {current.shape}")
-        if self._prev is None:
-            if not np.all(np.isfinite(current)):
-                raise SafetyError(f"safety layer: cannot start, the robot reports non-finite joint angles {current}")
-            self._prev = clamp_to_limits(current, self.lower, self.upper)  # start exactly where the robot is
-            self._vel = np.zeros(self.n)
-            self._prev_box_dist = self._box_dist(self._prev)
-        self._update_state(float(data_age) if np.isfinite(data_age) else np.inf, now)
-        if self._state != SafetyState.TRACKING:
-            self.counters[self._state.value] += 1  # ticks spent outside normal tracking
+        return self.step_arms([target], now, (data_age,), current[None])[0]
 
-        desired = self._desired(target, current)
-        cmd = brake(self._prev, self._vel, self.max_acceleration, self.dt) if desired is None else self._limit(desired)
+    def step_arms(self, targets: Sequence[np.ndarray | None], now: float, data_age, current: np.ndarray) -> np.ndarray:
+        """Every arm's command this tick: (arms, n).
+
+        Args:
+            targets: one per arm, desired joint angles (rad) or None.
+            now: time of this tick (s).
+            data_age: age (s) of the newest operator data, one for all arms or one per arm.
+            current: measured joint angles (rad), (arms, n).
+        """
+        B, n = self.arms, self.n
+        current = np.asarray(current, dtype=float)
+        if current.shape != (B, n):
+            raise SafetyError(f"safety layer: current poses must have shape ({B}, {n}), got {current.shape}")
+        if len(targets) != B:
+            raise SafetyError(f"safety layer: {len(targets)} targets for {B} arms")
+        scalar_age = np.ndim(data_age) == 0
+        if scalar_age:
+            age = float(data_age)
+            age = age if math.isfinite(age) else math.inf
+        else:
+            age = np.asarray(data_age, dtype=float)
+            age = np.where(np.isfinite(age), age, np.inf)
+        if not self._started:
+            self._start(current)
+        self._update_states(age, now)
+        if _all(self._code == _TRACKING):
+            t = self._usable(targets)
+            if t is not None:  # the usual tick: every arm tracks a usable target
+                return self._track(t)
+        else:
+            col = _STATE_COUNTER[self._code]
+            out = col >= 0  # ticks spent outside normal tracking
+            self._counts[self._rows[out], col[out]] += 1
+        desired, has_desired, goal, has_goal = self._desired(targets, current)
+        prev = self._prev
+        cmd = brake(prev, self._vel, self.max_acceleration, self.dt)
+        if _any(has_desired):
+            cmd = np.where(has_desired[:, None], self._limit(desired, has_desired), cmd)
         cmd = clamp_to_limits(cmd, self.lower, self.upper)  # round-off guard; the limits above already hold
         cmd = self._check_workspace(cmd)
 
-        if self._state == SafetyState.STARTUP and self._goal is not None:
-            if self._startup_since is None:
-                self._startup_since = now
-            gap = float(np.max(np.abs(self._goal - cmd)))
+        starting = has_goal & (self._code == _STARTUP)
+        if _any(starting):
+            since = self._startup_since
+            since[starting & np.isnan(since)] = now
+            gap = _max(np.abs(goal - cmd), axis=-1)
             # Only a target that keeps moving earns the wider hand-off; a still one is approached to the tolerance.
-            patient = now - self._startup_since >= STARTUP_PATIENCE_S and self._target_speed > 0.5 * self.startup_speed
-            if gap <= STARTUP_TOLERANCE or (patient and gap <= STARTUP_HANDOFF_GAP):
-                self._approached = True
-                self._set_state(SafetyState.TRACKING, now)
-        self._vel = (cmd - self._prev) / self.dt
+            patient = (now - since >= STARTUP_PATIENCE_S) & (self._target_speed > 0.5 * self.startup_speed)
+            done = starting & ((gap <= STARTUP_TOLERANCE) | (patient & (gap <= STARTUP_HANDOFF_GAP)))
+            if _any(done):
+                self._approached[done] = True
+                self._set_states(done, _TRACKING, now)
+        self._vel = (cmd - prev) / self.dt
         self._prev = cmd
         return cmd.copy()
 
-    # ----------------------------------------------------------------------- parts
-    def _desired(self, target: np.ndarray | None, current: np.ndarray) -> np.ndarray | None:
-        self._goal = None  # the limit-clamped target, when this tick has a usable one
-        if self._state in (SafetyState.HOLDING, SafetyState.STOPPED):
-            self._last_goal = None
-        if self._state == SafetyState.HOLDING:
-            return None
-        if self._state == SafetyState.STOPPED:
-            # Come to rest at the measured pose (if the robot reports one).
-            return clamp_to_limits(current, self.lower, self.upper) if np.all(np.isfinite(current)) else None
-        t = None if target is None else reject_non_finite(target, self.n)
-        if t is None:
-            self.counters["no_target" if target is None else "non_finite"] += 1
-            self._last_goal = None  # no target velocity across a gap
-            return None
+    def _track(self, t: np.ndarray) -> np.ndarray:
+        """The tick when every arm tracks a usable target: the general path with its branches known."""
         clamped = clamp_to_limits(t, self.lower, self.upper)
         self._count("joint_limit", t, clamped)
-        self._goal = clamped
-        last, self._last_goal = self._last_goal, clamped
-        if last is None:
-            self._goal_velocity = np.zeros(self.n)
-        else:
-            self._goal_velocity = np.minimum(np.maximum((clamped - last) / self.dt, -self.max_velocity), self.max_velocity)
-        if self._state == SafetyState.STARTUP:
+        step = (clamped - self._last_goal) / self.dt
+        gv = np.minimum(np.maximum(step, -self.max_velocity), self.max_velocity)
+        if not _all(self._has_last_goal):
+            gv = np.where(self._has_last_goal[:, None], gv, 0.0)
+            self._has_last_goal[:] = True
+        self._goal_velocity = gv
+        self._last_goal = clamped
+        prev = self._prev
+        cmd = clamp_to_limits(self._limit(clamped, None), self.lower, self.upper)
+        cmd = self._check_workspace(cmd)
+        self._vel = (cmd - prev) / self.dt
+        self._prev = cmd
+        return cmd.copy()
+
+    def _start(self, current: np.ndarray) -> None:
+        """Arms without a previous command start exactly where the robot is."""
+        fresh = ~self._has_prev
+        if not np.isfinite(current[fresh]).all():
+            raise SafetyError(f"safety layer: cannot start, the robot reports non-finite joint angles {current[fresh]}")
+        self._prev[fresh] = clamp_to_limits(current[fresh], self.lower, self.upper)
+        self._vel[fresh] = 0.0
+        self._has_prev[fresh] = True
+        for k in np.flatnonzero(fresh):
+            self._prev_box_dist[k] = self._box_dist(self._prev[k], k)
+        self._started = True
+
+    def _usable(self, targets) -> np.ndarray | None:
+        """Every target as one (arms, n) array if every arm has a finite one of the right shape, else None."""
+        for t in targets:
+            if t is None:
+                return None
+        try:
+            t = np.asarray(targets, dtype=float)
+        except ValueError:  # ragged: the general path names the bad one
+            return None
+        if t.shape != (self.arms, self.n) or not np.isfinite(t).all():
+            return None
+        return t
+
+    # ----------------------------------------------------------------------- parts
+    def _desired(self, targets, current: np.ndarray):
+        """(desired (arms, n), which arms have one, limit-clamped targets, which arms have a usable one this tick)."""
+        B, n = self.arms, self.n
+        code = self._code
+        t, present = self._targets(targets)
+        finite = _all(np.isfinite(t), axis=-1)
+        resting = (code == _HOLDING) | (code == _STOPPED)
+        self._has_last_goal[resting] = False
+        active = ~resting
+        ok = active & present & finite
+        self._counts[active & ~present, _C["no_target"]] += 1
+        self._counts[active & present & ~finite, _C["non_finite"]] += 1
+        self._has_last_goal[active & ~ok] = False  # no target velocity across a gap
+        desired = self._prev.copy()
+        has_desired = ok.copy()
+        stopped = (code == _STOPPED) & _all(np.isfinite(current), axis=-1)
+        if _any(stopped):  # come to rest at the measured pose (if the robot reports one)
+            desired[stopped] = clamp_to_limits(current[stopped], self.lower, self.upper)
+            has_desired |= stopped
+        if not _any(ok):
+            return desired, has_desired, desired, ok
+        clamped = clamp_to_limits(np.where(ok[:, None], t, self._prev), self.lower, self.upper)
+        self._count("joint_limit", t, clamped, ok)
+        had_last = ok & self._has_last_goal
+        step = (clamped - self._last_goal) / self.dt
+        gv = np.where(had_last[:, None], np.minimum(np.maximum(step, -self.max_velocity), self.max_velocity), 0.0)
+        self._goal_velocity[ok] = gv[ok]
+        starting = ok & (code == _STARTUP)
+        if _any(starting):
             # Close the gap at startup_speed relative to the target, slowing so it arrives without
             # overshoot. Following the target's own motion (capped at startup_speed, so a jumpy target
             # cannot drag the arm) lets start-up end while the operator moves: joints stay under
             # 2 * startup_speed and any target slower than that is caught.
-            v_target = np.zeros(self.n)
-            self._target_speed = 0.0
-            if last is not None:
-                cap = np.minimum(self.max_velocity, self.startup_speed)
-                self._target_speed = float(np.max(np.abs(clamped - last))) / self.dt
-                v_target = np.clip((clamped - last) / self.dt, -cap, cap)
+            cap = self._startup_cap
+            speed_now = _max(np.abs(clamped - self._last_goal), axis=-1) / self.dt
+            self._target_speed[starting] = np.where(had_last, speed_now, 0.0)[starting]
+            v_target = np.where(had_last[:, None], np.clip(step, -cap, cap), 0.0)
             base = self._prev + v_target * self.dt
-            dist = float(np.max(np.abs(clamped - base)))
-            a = float(np.min(self.max_acceleration))
-            speed = min(self.startup_speed, float(braking_speed(np.array(dist), np.array(a), self.dt)))
-            return approach(base, clamped, max(speed, 1e-9), self.dt)
-        return clamped
+            dist = _max(np.abs(clamped - base), axis=-1)
+            speed = np.minimum(self.startup_speed, braking_speed(dist, self._startup_accel, self.dt))
+            closing = approach(base, clamped, np.maximum(speed, 1e-9), self.dt)
+            desired[starting] = closing[starting]
+        tracking = ok & ~starting
+        desired[tracking] = clamped[tracking]
+        self._last_goal[ok] = clamped[ok]
+        self._has_last_goal[ok] = True
+        return desired, has_desired, clamped, ok
 
-    def _approach(self, q: np.ndarray) -> np.ndarray:
+    def _targets(self, targets) -> tuple[np.ndarray, np.ndarray]:
+        """(targets as an (arms, n) array, zero where missing; which arms have one)."""
+        B, n = self.arms, self.n
+        present = np.fromiter((t is not None for t in targets), bool, count=B)
+        if _all(present):
+            try:
+                t = np.asarray(targets, dtype=float)
+            except ValueError:
+                t = None
+            if t is not None and t.shape == (B, n):
+                return t, present
+        t = np.zeros((B, n))
+        for k in np.flatnonzero(present):
+            tk = np.asarray(targets[k], dtype=float)
+            if tk.shape != (n,):
+                raise SafetyError(f"safety layer: target must have shape ({n},), got {tk.shape}")
+            t[k] = tk
+        return t, present
+
+    def _approach(self, q: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
         """Head for the target no faster than the speed from which it can still stop on it, plus the target's own speed.
 
         Without this the acceleration clamp overshoots every target that stops or turns (it notices
@@ -320,72 +506,127 @@ class SafetyLayer:
         at 10 rad/s^2 swung 0.4 rad past its targets on generated motion (floor error 104 mm, 60 s run).
         """
         e = q - self._prev
-        v = self._goal_velocity + np.sign(e) * self._brake(np.abs(e))
+        gv = self._goal_velocity
+        v = gv + np.sign(e) * self._brake(np.abs(e))
         capped = np.minimum(np.maximum(v, -self.max_velocity), self.max_velocity)
-        self._count("velocity", v, capped)  # the velocity limit acts here now; limit_velocity below is the backstop
-        v = capped
-        step = v * self.dt
+        self._count("velocity", v, capped, rows)  # the velocity limit acts here now; limit_velocity below is the backstop
+        step = capped * self.dt
         # never step past a target this tick (the braking speed already allows for its motion)
-        return self._prev + np.where(np.abs(step) > np.abs(e) + np.abs(self._goal_velocity) * self.dt, e, step)
+        return self._prev + np.where(np.abs(step) > np.abs(e) + np.abs(gv) * self.dt, e, step)
 
-    def _limit(self, q: np.ndarray) -> np.ndarray:
-        assert self._prev is not None
-        if self._state == SafetyState.TRACKING:
-            q = self._approach(q)
-        v = limit_velocity(q, self._prev, self.max_velocity, self.dt)
-        self._count("velocity", q, v)
+    def _limit(self, q: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
+        """Rate limits for the arms in ``rows`` (None: every arm, all tracking)."""
         prev = self._prev
-        near = _any((self.upper - prev) < self._far) or _any((prev - self.lower) < self._far)
-        a = limit_acceleration(v, prev, self._vel, self.max_acceleration, self.dt, *((self.lower, self.upper) if near else (None, None)))
-        self._count("acceleration", v, a)
-        s = limit_step(a, self._prev, self.max_step)
-        self._count("step", a, s)
+        if rows is None:
+            q = self._approach(q, None)
+        else:
+            tracking = rows & (self._code == _TRACKING)
+            if _any(tracking):
+                q = np.where(tracking[:, None], self._approach(q, tracking), q)
+        v = limit_velocity(q, prev, self.max_velocity, self.dt)
+        self._count("velocity", q, v, rows)
+        near = _any((prev > self._upper_far) | (prev < self._lower_far), axis=-1)
+        if not _any(near):
+            a = limit_acceleration(v, prev, self._vel, self.max_acceleration, self.dt)
+        else:
+            a = limit_acceleration(v, prev, self._vel, self.max_acceleration, self.dt, self.lower, self.upper)
+            if not _all(near):
+                a = np.where(near[:, None], a, limit_acceleration(v, prev, self._vel, self.max_acceleration, self.dt))
+        self._count("acceleration", v, a, rows)
+        s = limit_step(a, prev, self.max_step)
+        self._count("step", a, s, rows)
         return s
 
     def _check_workspace(self, cmd: np.ndarray) -> np.ndarray:
         """Refuse a command whose end effector would leave the box (or get farther outside it)."""
-        if self._ee is None:
+        if self._ees is None:
             return cmd
-        assert self._prev is not None
-        d = self._box_dist(cmd)
-        if d <= self._prev_box_dist + 1e-9:
-            self._prev_box_dist = d
+        ee = np.array([f(q) if f is not None else self.workspace_min for f, q in zip(self._ees, cmd)], dtype=float)
+        inside = _all((ee >= self.workspace_min) & (ee <= self.workspace_max), axis=-1)
+        if _all(inside):  # the usual case, without the norms
+            self._prev_box_dist[:] = 0.0
             return cmd
-        self.counters["workspace"] += 1
-        held = clamp_to_limits(brake(self._prev, self._vel, self.max_acceleration, self.dt), self.lower, self.upper)
-        dh = self._box_dist(held)
-        if dh <= self._prev_box_dist + 1e-9:
-            self._prev_box_dist = dh
-            return held
-        return self._prev.copy()  # even braking would leave the box: stop dead at the last safe command
+        for k in range(self.arms):
+            d = 0.0 if inside[k] else box_distance(ee[k], self.workspace_min, self.workspace_max)
+            if d <= self._prev_box_dist[k] + 1e-9:
+                self._prev_box_dist[k] = d
+                continue
+            self._counts[k, _C["workspace"]] += 1
+            held = clamp_to_limits(brake(self._prev[k], self._vel[k], self.max_acceleration, self.dt), self.lower, self.upper)
+            dh = self._box_dist(held, k)
+            if dh <= self._prev_box_dist[k] + 1e-9:
+                self._prev_box_dist[k] = dh
+                cmd[k] = held
+            else:
+                cmd[k] = self._prev[k]  # even braking would leave the box: stop dead at the last safe command
+        return cmd
 
-    def _box_dist(self, q: np.ndarray) -> float:
-        if self._ee is None:
+    def _box_dist(self, q: np.ndarray, arm: int = 0) -> float:
+        if self._ees is None or self._ees[arm] is None:
             return 0.0
-        return box_distance(np.asarray(self._ee(q), dtype=float), self.workspace_min, self.workspace_max)
+        return box_distance(np.asarray(self._ees[arm](q), dtype=float), self.workspace_min, self.workspace_max)
 
-    def _update_state(self, age: float, now: float) -> None:
-        st = self._state
-        if age > self.stop_after_s:
-            new = SafetyState.STOPPED
-        elif st == SafetyState.STOPPED:
-            new = SafetyState.STOPPED if age > self.hold_after_s else SafetyState.STARTUP
-            if new == SafetyState.STARTUP:
-                self._approached = False  # targets resume only after a smooth re-approach
-        elif age > self.hold_after_s:
-            new = SafetyState.HOLDING
-        elif st == SafetyState.HOLDING:
-            new = SafetyState.TRACKING if self._approached else SafetyState.STARTUP
-        else:
-            new = st
-        if new != st:
-            self._set_state(new, now)
+    def _update_states(self, age: np.ndarray, now: float) -> None:
+        st = self._code
+        if (age if isinstance(age, float) else _max(age)) <= self.hold_after_s and not _any(st >= _HOLDING):
+            return  # fresh data and nobody resting: no state changes
+        age = np.full(self.arms, age) if isinstance(age, float) else age
+        new = st.copy()
+        stop = age > self.stop_after_s
+        hold = age > self.hold_after_s
+        was_stopped = ~stop & (st == _STOPPED)
+        restart = was_stopped & ~hold
+        new[restart] = _STARTUP
+        self._approached[restart] = False  # targets resume only after a smooth re-approach
+        rest = ~stop & ~was_stopped
+        new[rest & hold] = _HOLDING
+        back = rest & ~hold & (st == _HOLDING)
+        new[back] = np.where(self._approached[back], _TRACKING, _STARTUP)
+        new[stop] = _STOPPED
+        changed = new != st
+        for k in np.flatnonzero(changed):
+            self._set_state(int(k), int(new[k]), now)
 
-    def _set_state(self, new: SafetyState, now: float) -> None:
-        self.events.append((float(now), self._state.value, new.value))
-        self._state = new
-        self._startup_since = None
+    def _set_states(self, arms: np.ndarray, code: int, now: float) -> None:
+        for k in np.flatnonzero(arms):
+            self._set_state(int(k), code, now)
 
-    def _count(self, key: str, before: np.ndarray, after: np.ndarray) -> None:
-        if _max(np.abs(after - before)) > FIRED_EPS:
-            self.counters[key] += 1
+    def _set_state(self, arm: int, code: int, now: float) -> None:
+        self._events[arm].append((float(now), _STATES[int(self._code[arm])].value, _STATES[code].value))
+        self._code[arm] = code
+        self._startup_since[arm] = np.nan
+
+    def _count(self, key: str, before: np.ndarray, after: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """Count the arms (of ``rows``, default all) where a clamp moved a joint."""
+        fired = _max(np.abs(after - before), axis=-1) > FIRED_EPS
+        if rows is not None:
+            fired &= rows
+        if _any(fired):
+            self._counts[:, _C[key]] += fired
+
+
+class ArmSafety:
+    """One arm of a :class:`SafetyLayer` for several: what a pipeline reports (state, counters, events)."""
+
+    def __init__(self, layer: SafetyLayer, k: int):
+        self.layer, self.k = layer, k
+        self.dt, self.n = layer.dt, layer.n
+
+    @property
+    def state(self) -> SafetyState:
+        return self.layer.state_of(self.k)
+
+    @property
+    def counters(self) -> dict[str, int]:
+        return self.layer.counters_of(self.k)
+
+    @property
+    def events(self) -> collections.deque:
+        return self.layer._events[self.k]
+
+    @property
+    def last_command(self) -> np.ndarray | None:
+        return self.layer.last_command_of(self.k)
+
+    def reset(self) -> None:
+        self.layer.reset(self.k)

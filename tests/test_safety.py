@@ -311,3 +311,71 @@ def test_farther_than_the_braking_distance_the_limit_cap_cannot_bind(vmax, amax,
             free = limit_acceleration(q, prev, np.array([v_prev]), np.array([amax]), dt)
             capped = limit_acceleration(q, prev, np.array([v_prev]), np.array([amax]), dt, prev - d, prev + d)
             assert np.array_equal(free, capped)
+
+
+# ----------------------------------------------------------------------------- several arms at once
+def _arm_stream(rng: np.random.Generator, cfg: RobotConfig, ticks: int) -> list:
+    """(target or None, data age) per tick: smooth motion with bursts of noise, jumps, NaN, gaps, stale and dead data."""
+    n = len(cfg.joint_names)
+    home = np.array(cfg.home)
+    x, mode, out = home.copy(), 0, []
+    for k in range(ticks):
+        if rng.random() < 0.004:
+            mode = int(rng.choice([0, 0, 1, 2, 3, 4]))
+        x = home + 0.8 * np.sin(0.01 * k * np.arange(1, n + 1)) if mode == 2 else x + rng.normal(0, 0.02 if mode == 1 else 0.001, n)
+        target, r = x.copy(), rng.random()
+        if r < 0.02:
+            target = None
+        elif r < 0.03:
+            target[rng.integers(n)] = np.nan
+        elif r < 0.04:
+            target = target + rng.normal(0, 2, n)  # a jump, often beyond the limits
+        age = {3: 0.3 + 0.2 * rng.random(), 4: 5.0}.get(mode, 0.01)
+        out.append((target, age))
+    return out
+
+
+@pytest.mark.parametrize("robot,arms", [("ur5e", 3), ("sim", 4)])
+def test_a_layer_for_several_arms_gives_each_arm_what_its_own_layer_would(robot: str, arms: int) -> None:
+    """The session steps one layer for all its arms; every arm's commands, state, counters and events
+    must be exactly those of a layer of its own, through start-up, tracking, holding, stops, bad targets and the box."""
+    cfg = load_robot_config(robot)
+    dt = 1.0 / cfg.control_rate_hz
+    fk = MujocoArm("ur5e").fk
+    ticks = 2500
+    streams = [_arm_stream(np.random.default_rng(10 * arms + b), cfg, ticks) for b in range(arms)]
+    shared = SafetyLayer(cfg, dt, ee_position=fk, arms=arms)
+    own = [SafetyLayer(cfg, dt, ee_position=fk) for _ in range(arms)]
+    rng = np.random.default_rng(arms)
+    q_shared = np.clip(np.array(cfg.home) + rng.normal(0, 0.2, (arms, len(cfg.home))), cfg.lower_limits, cfg.upper_limits)
+    q_own = q_shared.copy()
+    seen: set[str] = set()
+    for k in range(ticks):
+        cmds = shared.step_arms([s[k][0] for s in streams], k * dt, [s[k][1] for s in streams], q_shared)
+        for b in range(arms):
+            q_own[b] = own[b].step(streams[b][k][0], k * dt, streams[b][k][1], q_own[b])
+            assert shared.state_of(b) == own[b].state, (k, b)
+            seen.add(own[b].state.value)
+        np.testing.assert_array_equal(cmds, q_own, err_msg=f"tick {k}")
+        q_shared = cmds
+    for b in range(arms):
+        assert shared.counters_of(b) == own[b].counters
+        assert list(shared.arm(b).events) == list(own[b].events)
+    assert seen == {"startup", "tracking", "holding", "stopped"}, seen  # every state was exercised
+    fired = {key for layer in own for key, v in layer.counters.items() if v}
+    assert {"non_finite", "no_target", "joint_limit", "velocity", "acceleration", "workspace"} <= fired, fired
+
+
+def test_a_layer_for_several_arms_refuses_one_arm_calls_and_bad_shapes() -> None:
+    cfg = small_config()
+    layer = SafetyLayer(cfg, DT, arms=2)
+    with pytest.raises(SafetyError, match="step_arms"):
+        layer.step(np.zeros(3), 0.0, 0.0, np.zeros(3))
+    with pytest.raises(SafetyError, match="1 targets for 2 arms"):
+        layer.step_arms([np.zeros(3)], 0.0, 0.0, np.zeros((2, 3)))
+    with pytest.raises(SafetyError, match=r"shape \(2, 3\)"):
+        layer.step_arms([np.zeros(3)] * 2, 0.0, 0.0, np.zeros(3))
+    with pytest.raises(SafetyError, match=r"target must have shape \(3,\)"):
+        layer.step_arms([np.zeros(3), np.zeros(4)], 0.0, 0.0, np.zeros((2, 3)))
+    with pytest.raises(ConfigError, match="at least 1"):
+        SafetyLayer(cfg, DT, arms=0)

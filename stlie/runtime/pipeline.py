@@ -1,7 +1,9 @@
 """One robot driven by one forecast: sample -> retarget -> safety -> command, on any clock.
 
 The live loop (``stlie.runtime.session``) and the simulated-clock runs behind ``teleop sweep``
-(``stlie.runtime.simulated``) both tick a :class:`Pipeline`; neither has a stage of its own.
+(``stlie.runtime.simulated``) both drive their pipelines through ``Session._tick``: every
+pipeline's target, one safety step for all their arms, every robot's command; neither has a
+stage of its own.
 
 Retargeting runs on the forecast's frames, not on every control tick: the frames around the
 sampled instant are retargeted once per forecast (lazily, in time order, so the IK stays
@@ -18,7 +20,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robots.safety import SafetyLayer, SafetyState
 from stlie.features import arm_lie_to_torso_keypoints
 from stlie.representation import torso_frame
 from stlie.runtime.trajectory import Trajectory, side_keypoints
@@ -64,7 +65,7 @@ class Pipeline:
     runner: object  #: PredictorRunner (or FixedRunner): ``latest`` is the newest Trajectory
     robot: object
     retargeter: object
-    safety: SafetyLayer
+    safety: object  #: SafetyLayer, or the session's one-arm view of its shared layer (state, counters, events)
     side: str
     lead_s: float
     ee: object = None  #: q -> end-effector position, for scoring
@@ -115,15 +116,6 @@ class Pipeline:
         self._shown = q
         self.last_sample = (t, kp)
         return q
-
-    def tick(self, now: float, data_age: float) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
-        """One control period: (target or None, command sent, joints measured before it)."""
-        target = self.target(now)
-        current = self.robot.read_state().position
-        cmd = self.safety.step(target, now, data_age, current)
-        self.tracking_ticks += self.safety.state == SafetyState.TRACKING
-        self.robot.command_positions(cmd)
-        return target, cmd, current
 
 
 def recording_trajectory(rec, start: float) -> Trajectory:

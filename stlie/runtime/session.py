@@ -24,7 +24,7 @@ import numpy as np
 from robots.config import RobotConfig, load_robot_config
 from robots.registry import make_robot
 from robots.retarget import make_retargeter
-from robots.safety import SafetyLayer
+from robots.safety import SafetyLayer, SafetyState
 from stlie.errors import ConfigError
 from stlie.features import keypoints_to_arm_lie
 from stlie.models.registry import DEFAULT_METHOD, get_method, make_predictor
@@ -38,6 +38,8 @@ from stlie.runtime.scoring import Reference, Scorer
 from stlie.runtime.sources import load_source
 from stlie.runtime.ticklog import STATE_CODE, STATES, TickConsumer, TickRing
 from stlie.runtime.trajectory import SIDES
+
+TRACKING_CODE = STATE_CODE[SafetyState.TRACKING]
 
 #: A demo run whose scored span is shorter than this says so and fails: too few samples to read.
 MIN_SCORED_S = 5.0
@@ -211,6 +213,10 @@ class Session:
     def setup(self, robots, extra: list[Pipeline] = (), **score) -> TickConsumer:
         """Pipelines for ``robots`` (name, method, robot) plus ``extra``, the tick ring, the scorer and the tick consumer."""
         self.pipelines = [self._pipeline(name, method, robot) for name, method, robot in robots] + list(extra)
+        # One safety layer for every arm: each keeps its own state, the arithmetic runs once a tick.
+        self.safety = SafetyLayer(self.cfg, 1.0 / self.rate, ee_position=[p.ee for p in self.pipelines], arms=len(self.pipelines))
+        for k, p in enumerate(self.pipelines):
+            p.safety = self.safety.arm(k)
         self.ring = TickRing([p.name for p in self.pipelines], len(self.cfg.joint_names), capacity=int(self.rate * 10) + 64)
         self.scorer = self._scorer(**score) if self.demo else None
         self.consumer = TickConsumer(self.ring, self._consume_ticks(), self.opts.log, self._log_header, self._log_row)
@@ -343,12 +349,20 @@ class Session:
         i = ring.slot()
         ring.t[i] = now
         ring.latency[i] = self.link.latency() if self.link is not None else self.opts.latency
-        for k, p in enumerate(self.pipelines):
+        pipes = self.pipelines
+        targets = []
+        for k, p in enumerate(pipes):
             p.last_sample = None
-            target, cmd, current = p.tick(now, age)
-            ring.state[i, k] = STATE_CODE[p.safety.state]
+            targets.append(p.target(now))
+            ring.q[i, k] = p.robot.read_state().position
+        cmds = self.safety.step_arms(targets, now, age, ring.q[i])
+        ring.state[i] = self.safety.state_codes  # list(SafetyState) order, as STATE_CODE
+        for k, p in enumerate(pipes):
+            p.robot.command_positions(cmds[k])
+            target = targets[k]
+            p.tracking_ticks += int(ring.state[i, k] == TRACKING_CODE)
             ring.target[i, k] = np.nan if target is None else target
-            ring.cmd[i, k], ring.q[i, k] = cmd, current
+            ring.cmd[i, k] = cmds[k]
             if p.last_sample is not None:
                 ring.t_sample[i, k] = p.last_sample[0]
                 ring.wrist[i, k] = p.last_sample[1][SIDES[p.side][2]]
