@@ -127,6 +127,8 @@ class IKRetargeter:
         self._fk_data = mujoco.MjData(model)
         home_pose = self.configuration.get_transform_frame_to_world(r.ee_site, "site")
         self.home_rotation = home_pose.rotation().as_matrix()
+        self._home_so3 = mink.SO3.from_matrix(self.home_rotation)
+        self._cost_set = 0.0  # the frame task was built with orientation_cost=0
         self.home_position = home_pose.translation().copy()
         self.reset()
 
@@ -169,9 +171,12 @@ class IKRetargeter:
         position = np.asarray(position, dtype=float)
         if position.shape != (3,) or not np.all(np.isfinite(position)):
             raise PoseError(f"IK target position must be 3 finite numbers (m), got {position}")
-        R = self.home_rotation if rotation is None else np.asarray(rotation, dtype=float)
-        self.frame_task.set_orientation_cost(self._orientation_cost if rotation is not None else 0.0)
-        self.frame_task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(R), position))
+        cost = self._orientation_cost if rotation is not None else 0.0
+        if cost != self._cost_set:  # mink rebuilds the task's weights on every set: only when it changes
+            self.frame_task.set_orientation_cost(cost)
+            self._cost_set = cost
+        R = self._home_so3 if rotation is None else mink.SO3.from_matrix(np.asarray(rotation, dtype=float))
+        self.frame_task.set_target(mink.SE3.from_rotation_and_translation(R, position))
         iters = self.cold_iterations if self._cold else self.iterations
         err = float("nan")
         done = 0

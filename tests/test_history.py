@@ -70,3 +70,24 @@ def test_late_frames_between_regular_neighbours_are_refused():
     assert not h.add(0.51, pose(0.51))  # no hole there: a shifted timeline, it would zigzag the motion
     assert not h.add(0.5, pose(0.5))  # an exact duplicate
     assert h.out_of_order == 2 and h.late == 0
+
+
+def test_the_window_is_resampled_once_per_change_and_shared_read_only():
+    """Every method of a session asks for the same window on every frame: one resampling, one array, not writable."""
+    import pytest
+
+    h = HistoryBuffer(rate_hz=25.0)
+    feed(h, np.arange(9.0, 10.0, 1 / 30))
+    t, a = h.window(20)
+    assert h.window(20)[1] is a
+    with pytest.raises(ValueError):
+        a[0, 0, 0] = 1.0  # a method writing into it would corrupt the others' input
+    assert not h.add(5.0, pose(5.0))  # refused: the history did not change, nor does the window
+    assert h.window(20)[1] is a
+    assert h.window(10)[1] is not a and np.array_equal(h.window(10)[1], a[-10:])
+    assert h.add(10.05, pose(10.05))
+    t2, b = h.window(20)
+    assert t2 == 10.05 and b is not a and abs(b[-1, 5, 0] - 10.05) < 1e-9
+    fresh = HistoryBuffer(rate_hz=25.0)
+    feed(fresh, list(np.arange(9.0, 10.0, 1 / 30)) + [10.05])
+    np.testing.assert_array_equal(fresh.window(20)[1], b)  # the same as resampling from scratch

@@ -182,3 +182,27 @@ def test_bundled_checkpoint_loads_by_name_and_refuses_the_wrong_layout(tmp_path)
         p.predict(window, p.max_horizon + 1)
     with pytest.raises(PoseError, match="at least"):
         p.predict(window[:3], 5)
+
+
+def test_methods_sharing_a_window_get_what_their_own_conversion_gives():
+    """The runner converts a shared (read-only) window to so(3) once and slices it per method: every
+    method's forecast must equal the one from a private copy of the window, and a bad frame only an
+    older part of the window holds must not cost a method that does not look that far back."""
+    from stlie.models.registry import make_predictor as make_method
+    from stlie.runtime.predictor_runner import forecast
+    from stlie.runtime.sources import load_source
+
+    kp = np.array(load_source(None, 30.0).keypoints[200:250])
+    methods = [make_method(m, "arm_lie") for m in ("none", "constant_velocity", "dctmlp")]
+    shared = kp.copy()
+    shared.flags.writeable = False
+    for p in methods:
+        own = forecast(p, kp.copy(), 10)
+        got = forecast(p, shared, 10)
+        for x, y in zip(own, got):
+            np.testing.assert_array_equal(x, y)
+    broken = kp.copy()
+    broken[0, 1] = broken[0, 0]  # the oldest frame's torso collapses: that frame cannot be converted
+    broken.flags.writeable = False
+    frames, _, _, failed = forecast(methods[0], broken, 10)
+    assert not failed and frames is not None  # holding needs the newest frame only

@@ -53,6 +53,8 @@ class HistoryBuffer:
         self.future = 0
         self.late = 0
         self.restarts = 0
+        self._version = 0  #: bumped whenever the kept frames change
+        self._window: tuple | None = None  #: (version, frames asked, result) of the last window()
 
     def add(self, t_capture: float, keypoints: np.ndarray) -> bool:
         """Add a frame; True if it is now part of the history. Refusals are counted (see the module doc)."""
@@ -67,12 +69,16 @@ class HistoryBuffer:
             if not self._t or t_capture > self._t[-1]:
                 self._back.clear()
                 self._append(t_capture, kp)
+                self._version += 1
                 return True
             if self._insert_late(t_capture, kp):
                 self.late += 1
+                self._version += 1
                 return True
             self.out_of_order += 1
-            return self._backwards(t_capture, kp)
+            moved = self._backwards(t_capture, kp)
+            self._version += moved
+            return moved
 
     def _append(self, t: float, kp: np.ndarray) -> None:
         if self._t and t - self._t[-1] > self.max_gap_s:
@@ -129,10 +135,18 @@ class HistoryBuffer:
         return times, kp
 
     def window(self, frames: int) -> tuple[float, np.ndarray]:
-        """(time of the newest frame, (n, 6, 3) keypoints on the model-rate grid), n <= frames."""
+        """(time of the newest frame, (n, 6, 3) keypoints on the model-rate grid), n <= frames.
+
+        The keypoints are read-only: until the next frame arrives every caller (one per method)
+        gets the same array, resampled once.
+        """
         with self.lock:
             if not self._t:
                 raise PoseError("no operator frames received yet")
+            memo = self._window
+            if memo is not None and memo[0] == self._version and memo[1] == frames:
+                return memo[2]
+            version = self._version
             # only the frames the grid reaches back to, and one before it (the deque keeps seconds more)
             cutoff = self._t[-1] - (frames - 1) / self.rate_hz
             m = 0
@@ -155,4 +169,9 @@ class HistoryBuffer:
         else:
             a = np.clip((grid - t[j]) / (t[j + 1] - t[j]), 0.0, 1.0)[:, None]
             out = flat[j] + a * (flat[j + 1] - flat[j])
-        return float(t[-1]), out.reshape(n, 6, 3)
+        out = out.reshape(n, 6, 3)
+        out.flags.writeable = False
+        result = (float(t[-1]), out)
+        with self.lock:
+            self._window = (version, frames, result)
+        return result

@@ -55,7 +55,7 @@ def forecast(predictor, kp: np.ndarray, horizon: int, t_last: float | None = Non
     """
     need = predictor.min_window
     try:
-        frames, lengths, _ = keypoints_to_arm_lie(kp[-1:] if predictor.holds else kp[-max(need, 2) :])
+        frames, lengths = _window_lie(kp, 1 if predictor.holds else max(need, 2))
     except PoseError:
         return None, None, False, True
     lengths = np.median(lengths, axis=0)
@@ -73,6 +73,32 @@ def forecast(predictor, kp: np.ndarray, horizon: int, t_last: float | None = Non
     if not plausible_forecast(pred, frames.shape[1]):
         return frames[-1:], lengths, False, True
     return np.concatenate([frames[-1:], pred], axis=0), lengths, False, False
+
+
+_SHARED: tuple = (None, None, None)  #: (window, its so(3) frames, its bone lengths): the last read-only window converted
+
+
+def _window_lie(kp: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """so(3) frames and bone lengths of the window's last ``n`` frames.
+
+    A read-only window (``HistoryBuffer.window``: every method of a session gets the same one) is
+    converted whole, once, and sliced for each method (the conversion is per frame, so a slice of
+    it equals converting the slice); any other window, only its last ``n`` frames.
+    """
+    global _SHARED
+    shared = _SHARED
+    if shared[0] is kp:
+        return shared[1][-n:], shared[2][-n:]
+    if not kp.flags.writeable:
+        try:
+            frames, lengths, _ = keypoints_to_arm_lie(kp)
+        except PoseError:
+            pass  # a bad frame this method does not need must not cost it the forecast: convert only its frames
+        else:
+            _SHARED = (kp, frames, lengths)  # one tuple: a thread reading it sees the old or the new one
+            return frames[-n:], lengths[-n:]
+    frames, lengths, _ = keypoints_to_arm_lie(kp[-n:])
+    return frames, lengths
 
 
 class LocalForecaster:
