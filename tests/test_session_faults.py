@@ -19,21 +19,22 @@ from stlie.runtime.ticklog import STATE_CODE, TickConsumer, TickRing
 
 
 def test_the_workspace_box_is_applied_in_every_session_pipeline():
-    session = Session(RunOptions(method="none", progress=False, duration=5.0))
-    robot = session._make_robots()[0][2]
-    p = session._pipeline("none", "none", robot)
-    layer = p.safety
-    assert layer._ee is not None, "the session built its safety layer without the end effector: the box is never checked"
+    session = Session(RunOptions(method="constant_velocity", progress=False, duration=5.0, compare=True))
+    session.setup(session._make_robots())
+    layer, pipes = session.safety, session.pipelines
+    assert len(pipes) == 2 and layer.arms == 2
+    assert all(f is not None for f in layer._ees), "the session built its safety layer without an end effector: the box is never checked"
     home = np.asarray(session.cfg.home, dtype=float)
-    q = layer.step(home, 0.0, 0.0, home)
-    # Joint targets that would throw the flange far out of the box: refused tick after tick.
+    q = layer.step_arms([home, home], 0.0, 0.0, np.stack([home, home]))
+    # Joint targets that would throw the flange far out of the box: refused tick after tick, on every arm.
     far = home + np.array([0.0, 1.2, -1.2, 0.0, 0.0, 0.0])
     t = 0.0
     for _ in range(400):
         t += layer.dt
-        q = layer.step(far, t, 0.0, q)
-        assert box_distance(np.asarray(p.ee(q)), layer.workspace_min, layer.workspace_max) <= 1e-9
-    assert layer.counters["workspace"] > 0
+        q = layer.step_arms([far, far], t, 0.0, q)
+        for k, p in enumerate(pipes):
+            assert box_distance(np.asarray(p.ee(q[k])), layer.workspace_min, layer.workspace_max) <= 1e-9
+    assert all(p.safety.counters["workspace"] > 0 for p in pipes)
 
 
 def test_tick_rows_stay_in_fixed_memory_and_reach_the_log_before_the_run_ends(tmp_path):

@@ -65,7 +65,7 @@ class Pipeline:
     runner: object  #: PredictorRunner (or FixedRunner): ``latest`` is the newest Trajectory
     robot: object
     retargeter: object
-    safety: object  #: SafetyLayer, or the session's one-arm view of its shared layer (state, counters, events)
+    safety: object  #: this arm's view of the session's shared SafetyLayer (state, counters, events); set by Session.setup
     side: str
     lead_s: float
     ee: object = None  #: q -> end-effector position, for scoring

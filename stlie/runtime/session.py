@@ -198,9 +198,9 @@ class Session:
             from robots.description import ForwardKinematics
 
             fk = ForwardKinematics(self.cfg.model, self.cfg.joint_names, self.cfg.retarget.ee_site)
-        safety = SafetyLayer(self.cfg, 1.0 / self.rate, ee_position=fk)  # the workspace box needs the end effector
         hand = 0 if self.cfg.retarget.arm == "left" else 1
-        return Pipeline(name, runner, robot, make_retargeter(self.cfg), safety, self.cfg.retarget.arm, self.cfg.actuation_lead_s, fk,
+        # safety: set by setup(), one view per arm of the session's shared layer
+        return Pipeline(name, runner, robot, make_retargeter(self.cfg), None, self.cfg.retarget.arm, self.cfg.actuation_lead_s, fk,
                         smooth_s=self.opts.smooth_s, grip=lambda: float(self.grip[hand]))
 
     def _make_robots(self):
@@ -214,6 +214,7 @@ class Session:
         """Pipelines for ``robots`` (name, method, robot) plus ``extra``, the tick ring, the scorer and the tick consumer."""
         self.pipelines = [self._pipeline(name, method, robot) for name, method, robot in robots] + list(extra)
         # One safety layer for every arm: each keeps its own state, the arithmetic runs once a tick.
+        # The workspace box needs each arm's end effector.
         self.safety = SafetyLayer(self.cfg, 1.0 / self.rate, ee_position=[p.ee for p in self.pipelines], arms=len(self.pipelines))
         for k, p in enumerate(self.pipelines):
             p.safety = self.safety.arm(k)
