@@ -365,12 +365,10 @@ class SafetyLayer:
             out = col >= 0  # ticks spent outside normal tracking
             self._counts[self._rows[out], col[out]] += 1
         desired, has_desired, goal, has_goal = self._desired(targets, current)
-        prev = self._prev
-        cmd = brake(prev, self._vel, self.max_acceleration, self.dt)
+        cmd = brake(self._prev, self._vel, self.max_acceleration, self.dt)
         if _any(has_desired):
             cmd = np.where(has_desired[:, None], self._limit(desired, has_desired), cmd)
-        cmd = clamp_to_limits(cmd, self.lower, self.upper)  # round-off guard; the limits above already hold
-        cmd = self._check_workspace(cmd)
+        cmd = self._send(cmd)
 
         starting = has_goal & (self._code == _STARTUP)
         if _any(starting):
@@ -383,7 +381,13 @@ class SafetyLayer:
             if _any(done):
                 self._approached[done] = True
                 self._set_states(done, _TRACKING, now)
-        self._vel = (cmd - prev) / self.dt
+        return cmd
+
+    def _send(self, cmd: np.ndarray) -> np.ndarray:
+        """The limited command, past the round-off guard and the workspace box, becomes the previous one; a copy."""
+        cmd = clamp_to_limits(cmd, self.lower, self.upper)  # round-off guard; the limits before it already hold
+        cmd = self._check_workspace(cmd)
+        self._vel = (cmd - self._prev) / self.dt
         self._prev = cmd
         return cmd.copy()
 
@@ -398,12 +402,7 @@ class SafetyLayer:
             self._has_last_goal[:] = True
         self._goal_velocity = gv
         self._last_goal = clamped
-        prev = self._prev
-        cmd = clamp_to_limits(self._limit(clamped, None), self.lower, self.upper)
-        cmd = self._check_workspace(cmd)
-        self._vel = (cmd - prev) / self.dt
-        self._prev = cmd
-        return cmd.copy()
+        return self._send(self._limit(clamped, None))
 
     def _start(self, current: np.ndarray) -> None:
         """Arms without a previous command start exactly where the robot is."""
@@ -433,7 +432,6 @@ class SafetyLayer:
     # ----------------------------------------------------------------------- parts
     def _desired(self, targets, current: np.ndarray):
         """(desired (arms, n), which arms have one, limit-clamped targets, which arms have a usable one this tick)."""
-        B, n = self.arms, self.n
         code = self._code
         t, present = self._targets(targets)
         finite = _all(np.isfinite(t), axis=-1)
