@@ -8,7 +8,9 @@ robot's MuJoCo model: a FrameTask on ``ee_site``, a PostureTask toward the home
 pose for regularisation, and a ConfigurationLimit holding the joint limits (the
 model's ranges tightened to the config's). Each call warm-starts from the
 previous solution and runs a few QP iterations (daqp), so a 200 Hz stream
-converges over a few ticks and consecutive solutions stay close.
+converges over a few ticks and consecutive solutions stay close. Each iteration solves the QP
+``mink.solve_ik`` would build (mink's frame task; the posture and limit terms, diagonal and box
+for hinge joints, added directly; DAQP with simple bounds): the same step at a third of the cost.
 
 With ``retarget.orientation`` and a hand keypoint, the hand frame's rotation
 away from the neutral hand frame (hand pointing forward, elbow plane vertical)
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 from typing import Mapping
 
+import daqp
 import mink
 import mujoco
 import numpy as np
@@ -124,6 +127,9 @@ class IKRetargeter:
         if self._site < 0:
             raise ConfigError(f"robot '{config.name}': MuJoCo model '{config.model}' has no site '{r.ee_site}'")
         self.limits = [mink.ConfigurationLimit(model)]
+        self._direct = self._direct_qp_possible()
+        self._no_rows = np.zeros((0, model.nv))
+        self._sense = np.zeros(model.nv, dtype=np.intc)
         self._fk_data = mujoco.MjData(model)
         home_pose = self.configuration.get_transform_frame_to_world(r.ee_site, "site")
         self.home_rotation = home_pose.rotation().as_matrix()
@@ -182,9 +188,8 @@ class IKRetargeter:
         done = 0
         for done in range(1, iters + 1):
             # dt only scales the returned velocity: each iteration is one full Gauss-Newton step.
-            try:
-                vel = mink.solve_ik(self.configuration, self.tasks, 1.0, self.solver, damping=self.damping, limits=self.limits)
-            except mink.NoSolutionFound:
+            vel = self._step()
+            if vel is None:
                 self.failures += 1  # keep the last solution rather than move on a failed QP
                 break
             self.configuration.integrate_inplace(vel, 1.0)
@@ -194,6 +199,38 @@ class IKRetargeter:
         self._cold = False
         self.last_error, self.last_iterations = err, done
         return np.clip(self.configuration.q[self._qadr], self.lower, self.upper)
+
+    def _direct_qp_possible(self) -> bool:
+        """Whether :meth:`_step` may build mink's QP itself: hinge/slide joints only, every task term as assumed."""
+        m = self.model
+        return (self.solver == "daqp" and m.nq == m.nv and m.neq == 0 and self.frame_task.lm_damping == 0.0
+                and self.posture_task.lm_damping == 0.0 and self.frame_task.gain == 1.0 and self.posture_task.gain == 1.0)
+
+    def _step(self) -> np.ndarray | None:
+        """One Gauss-Newton step (joint displacement, rad) of the QP ``mink.solve_ik`` builds; None if it has no solution.
+
+        mink assembles it in Python at ~0.15-0.3 ms a call, most of a sweep's IK time. For an arm of
+        hinge joints the posture task and the joint limits are plain diagonal and box terms, so they
+        are added here directly; the frame task (its SE(3) error and Jacobian) stays mink's, and the
+        bounds go to DAQP as simple bounds. The same problem, the same solver: ``tests/test_retarget_ik.py``
+        checks the step against ``mink.solve_ik``.
+        """
+        conf = self.configuration
+        if not self._direct:
+            try:
+                return mink.solve_ik(conf, self.tasks, 1.0, self.solver, damping=self.damping, limits=self.limits)
+            except mink.NoSolutionFound:
+                return None
+        Jf, ef, _ = self.frame_task.compute_qp_residual(conf)
+        q = conf.data.qpos
+        w = self.posture_task.cost
+        H = Jf.T @ Jf
+        H.flat[:: len(q) + 1] += w * w + self.damping
+        c = w * w * (q - self.posture_task.target_q) - ef @ Jf  # posture: weighted Jacobian w*I, weighted error -w*(q - home)
+        # dq within gain * (limit - q), as ConfigurationLimit (an unlimited joint's limit is mjMAXVAL: no bound)
+        lim = self.limits[0]
+        x, _, exitflag, _ = daqp.solve(H, c, self._no_rows, lim.gain * (lim.upper - q), lim.gain * (lim.lower - q), self._sense)
+        return x if exitflag > 0 else None
 
     def retarget(self, keypoints: Mapping[str, object], side: str | None = None) -> np.ndarray:
         """Joint targets (rad, config joint order) for one arm's keypoints."""

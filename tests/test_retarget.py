@@ -246,6 +246,44 @@ def test_ik_orientation_tracking(ur_cfg, ur_arm) -> None:
     np.testing.assert_allclose(ik.hand_target_rotation(kp), ik.home_rotation, atol=1e-12)
 
 
+@pytest.mark.parametrize("orientation", [False, True])
+def test_ik_step_is_the_step_mink_solves(ur_cfg, orientation) -> None:
+    """The direct QP (posture and limits added by hand, mink's frame task, DAQP bounds) against ``mink.solve_ik``.
+
+    Compared step by step from the same configurations: far and near targets, joints at and
+    beyond their limits' reach, with and without orientation; any difference in the problem
+    built (a sign, a weight, a bound) shows as a different displacement.
+    """
+    import mink
+
+    lower = list(ur_cfg.lower_limits)
+    upper = list(ur_cfg.upper_limits)
+    lower[2], upper[2] = 1.0, 2.2  # a tight elbow range, so the bounds bind
+    cfg = dataclasses.replace(ur_cfg, lower_limits=lower, upper_limits=upper,
+                              retarget=dataclasses.replace(ur_cfg.retarget, orientation=orientation))
+    ik = IKRetargeter(cfg)
+    assert ik._direct, "the shipped arms have hinge joints only: the direct step must be the one used"
+    rng = np.random.default_rng(11)
+    center = np.array(cfg.retarget.workspace_center)
+    bound_hit = 0
+    for trial in range(60):
+        q = rng.uniform(ik.lower, ik.upper)
+        if trial % 3 == 0:
+            q[2] = ik.lower[2] if trial % 2 else ik.upper[2]  # start on a limit
+        ik.reset(q)
+        target = center + rng.uniform(-0.6, 0.6, 3) * (1.0 if trial % 2 else 0.1)
+        R = mink.SO3.exp(rng.normal(size=3)) if orientation else ik._home_so3
+        ik.frame_task.set_orientation_cost(0.5 if orientation else 0.0)
+        ik.frame_task.set_target(mink.SE3.from_rotation_and_translation(R, target))
+        want = mink.solve_ik(ik.configuration, ik.tasks, 1.0, "daqp", damping=ik.damping, limits=ik.limits)
+        got = ik._step()
+        np.testing.assert_allclose(got, want, atol=1e-9, rtol=0)
+        lim = ik.limits[0]
+        bound_hit += bool(np.any(np.isclose(got, lim.gain * (lim.upper - ik.configuration.q), atol=1e-12)
+                                 | np.isclose(got, lim.gain * (lim.lower - ik.configuration.q), atol=1e-12)))
+    assert bound_hit >= 5, "the comparison must include steps stopped by a joint limit"
+
+
 def test_every_shipped_robot_config_builds_its_retargeter() -> None:
     from robots.config import available_robots
 
