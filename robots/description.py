@@ -43,6 +43,38 @@ def load_model(name: str) -> mujoco.MjModel:
         raise ConfigError(f"MuJoCo could not compile {path}: {exc}") from exc
 
 
+def reach_bounds(model: mujoco.MjModel, joint_names: Sequence[str], site: str) -> np.ndarray | None:
+    """Per joint (in ``joint_names`` order), a bound on how far ``site`` moves per radian of it, in any configuration (m/rad).
+
+    A hinge rotating by d moves a point at distance r from its axis by 2 r sin(d/2) <= r |d|, and
+    r is at most the anchor's distance to the site: the sum of the rigid offsets from the anchor
+    out along the chain (the joint's ``pos``, each child body's ``pos``, the site's ``pos``), which
+    no joint angle changes. Moving several joints in turn, the site moves at most
+    ``sum(bound * |dq|)``. None where that does not hold: a joint between the base and the site
+    that is not a hinge or not among ``joint_names``.
+    """
+    sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site)
+    if sid < 0:
+        raise ConfigError(f"MuJoCo model has no site '{site}'")
+    index = {}
+    for k, name in enumerate(joint_names):
+        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if j < 0:
+            raise ConfigError(f"joint '{name}' is not in the MuJoCo model")
+        index[j] = k
+    bounds = np.zeros(len(joint_names))
+    below = float(np.linalg.norm(model.site_pos[sid]))  # from the current body's origin out to the site
+    body = int(model.site_bodyid[sid])
+    while body > 0:
+        for j in range(model.body_jntadr[body], model.body_jntadr[body] + model.body_jntnum[body]):
+            if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE or j not in index:
+                return None
+            bounds[index[j]] = float(np.linalg.norm(model.jnt_pos[j])) + below
+        below += float(np.linalg.norm(model.body_pos[body]))
+        body = int(model.body_parentid[body])
+    return bounds
+
+
 class ForwardKinematics:
     """q (the given joints, rad) -> end-effector site position (m, base frame); other joints at the model's rest."""
 

@@ -33,7 +33,7 @@ from stlie.errors import ConfigError, SafetyError
 FIRED_EPS = 1e-12
 # The reductions as bare ufunc calls: ndarray.any()/max() go through a Python wrapper, and
 # step() runs once per arm and tick (a sweep makes millions of them).
-_any, _all, _max = np.logical_or.reduce, np.logical_and.reduce, np.maximum.reduce
+_any, _all, _max, _min = np.logical_or.reduce, np.logical_and.reduce, np.maximum.reduce, np.minimum.reduce
 #: Start-up ends once every joint is this close to the target (rad).
 STARTUP_TOLERANCE = 1e-2  # rad; tracking applies the rate limits too, so the hand-off never jumps
 #: A target that keeps moving faster than start-up can close the gap: after this long in
@@ -177,6 +177,7 @@ class SafetyLayer:
         workspace_max: Sequence[float] | None = None,
         workspace_margin: float = WORKSPACE_MARGIN,
         arms: int = 1,
+        ee_reach: Sequence[float] | None = None,
     ) -> None:
         """
         Args:
@@ -187,6 +188,10 @@ class SafetyLayer:
             workspace_min, workspace_max: the box (m, robot base frame); default ``config.retarget.workspace_*``.
             workspace_margin: room (m) added on every side of the box.
             arms: how many arms this layer guards.
+            ee_reach: per joint, a bound (m/rad) on how far ``ee_position`` moves per radian of that joint
+                (``robots.description.reach_bounds``). With it the box check computes the forward kinematics
+                only when the bound cannot show that a command keeps the end effector inside the box:
+                the same decisions, most ticks without the FK.
         """
         if not dt > 0:
             raise ConfigError(f"safety layer: dt must be positive, got {dt}")
@@ -247,6 +252,11 @@ class SafetyLayer:
         self._prev = np.zeros((self.arms, n))
         self._vel = np.zeros((self.arms, n))
         self._prev_box_dist = np.zeros(self.arms)
+        self._reach = None if ee_reach is None else np.asarray(ee_reach, dtype=float)
+        if self._reach is not None and (self._reach.shape != (n,) or not np.all(self._reach >= 0)):
+            raise ConfigError(f"safety layer: ee_reach needs {n} non-negative bounds (m/rad), got {ee_reach}")
+        self._box_q = np.zeros((self.arms, n))  #: per arm, the command whose end effector was last computed inside the box
+        self._box_clear = np.full(self.arms, -np.inf)  #: and that end effector's distance to the box's nearest face (m)
         self._has_last_goal = np.zeros(self.arms, dtype=bool)
         self._last_goal = np.zeros((self.arms, n))
         self._goal_velocity = np.zeros((self.arms, n))
@@ -262,6 +272,7 @@ class SafetyLayer:
         self._has_prev[k] = False
         self._vel[k] = 0.0
         self._prev_box_dist[k] = 0.0
+        self._box_clear[k] = -np.inf
         self._has_last_goal[k] = False
         self._goal_velocity[k] = 0.0
         self._counts[k] = 0
@@ -539,8 +550,24 @@ class SafetyLayer:
         """Refuse a command whose end effector would leave the box (or get farther outside it)."""
         if self._ees is None:
             return cmd
-        ee = np.array([f(q) if f is not None else self.workspace_min for f, q in zip(self._ees, cmd)], dtype=float)
-        inside = _all((ee >= self.workspace_min) & (ee <= self.workspace_max), axis=-1)
+        lo, hi = self.workspace_min, self.workspace_max
+        if self._reach is None:
+            ee = np.array([f(q) if f is not None else lo for f, q in zip(self._ees, cmd)], dtype=float)
+            inside = _all((ee >= lo) & (ee <= hi), axis=-1)
+        else:
+            # Inside for certain: the end effector was this far inside at _box_q and cannot have moved farther since.
+            moved = np.abs(cmd - self._box_q) @ self._reach
+            inside = moved * (1.0 + 1e-9) + 1e-12 < self._box_clear
+            if not _all(inside):
+                ee = np.tile(lo, (self.arms, 1))
+                for k in np.flatnonzero(~inside):
+                    f = self._ees[k]
+                    if f is not None:
+                        ee[k] = f(cmd[k])
+                    clear = _min(np.minimum(ee[k] - lo, hi - ee[k]))
+                    inside[k] = clear >= 0.0
+                    self._box_clear[k] = clear if (inside[k] and f is not None) else -np.inf
+                    self._box_q[k] = cmd[k]
         if _all(inside):  # the usual case, without the norms
             self._prev_box_dist[:] = 0.0
             return cmd

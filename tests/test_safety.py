@@ -379,3 +379,77 @@ def test_a_layer_for_several_arms_refuses_one_arm_calls_and_bad_shapes() -> None
         layer.step_arms([np.zeros(3), np.zeros(4)], 0.0, 0.0, np.zeros((2, 3)))
     with pytest.raises(ConfigError, match="at least 1"):
         SafetyLayer(cfg, DT, arms=0)
+
+
+# ----------------------------------------------------------------------------- the box check's FK skip
+@pytest.mark.parametrize("robot", ["ur5e", "sim_so101"])
+def test_reach_bounds_bound_every_end_effector_move(robot: str) -> None:
+    """|fk(q1) - fk(q2)| <= sum(bound * |q1 - q2|) for any pair, and the bound is not vacuous."""
+    from robots.description import load_model, reach_bounds
+
+    cfg = load_robot_config(robot)
+    arm = MujocoArm(cfg.model, ee_site=cfg.retarget.ee_site)
+    reach = reach_bounds(load_model(cfg.model), cfg.joint_names, cfg.retarget.ee_site)
+    assert reach is not None and reach.shape == (len(cfg.joint_names),)
+    lo, hi = np.array(cfg.lower_limits), np.array(cfg.upper_limits)
+    rng = np.random.default_rng(3)
+    tightest = 0.0
+    for k in range(3000):
+        q1 = rng.uniform(lo, hi)
+        dq = rng.normal(0, 1.0 if k % 2 else 0.01, len(lo)) * (rng.random(len(lo)) < 0.5)  # some joints at a time
+        q2 = np.clip(q1 + dq, lo, hi)
+        moved = np.linalg.norm(arm.fk(q1) - arm.fk(q2))
+        bound = np.abs(q1 - q2) @ reach
+        assert moved <= bound * (1 + 1e-9) + 1e-12, (q1, q2)
+        if bound > 1e-6:
+            tightest = max(tightest, moved / bound)
+    assert tightest > 0.5  # a loose bound would only cost speed, but a wrong one (too small) fails above
+
+
+def test_reach_bounds_refuse_a_joint_they_do_not_know() -> None:
+    from robots.description import load_model, reach_bounds
+
+    cfg = load_robot_config("ur5e")
+    assert reach_bounds(load_model(cfg.model), cfg.joint_names[1:], cfg.retarget.ee_site) is None  # the base pan is missing
+
+
+@pytest.mark.parametrize("robot", ["ur5e", "sim"])
+def test_the_box_check_with_a_reach_bound_decides_as_without_it(robot: str) -> None:
+    """ee_reach only skips forward kinematics the bound makes unnecessary: every command, counter and event equal."""
+    from robots.description import load_model, reach_bounds
+
+    cfg = load_robot_config(robot)
+    dt = 1.0 / cfg.control_rate_hz
+    arm = MujocoArm(cfg.model, ee_site=cfg.retarget.ee_site)
+    calls = {"plain": 0, "bounded": 0}
+
+    def counted(which):
+        def fk(q):
+            calls[which] += 1
+            return arm.fk(q)
+        return fk
+
+    arms, ticks = 3, 3000
+    reach = reach_bounds(load_model(cfg.model), cfg.joint_names, cfg.retarget.ee_site)
+    plain = SafetyLayer(cfg, dt, ee_position=counted("plain"), arms=arms)
+    bounded = SafetyLayer(cfg, dt, ee_position=counted("bounded"), arms=arms, ee_reach=reach)
+    streams = [_arm_stream(np.random.default_rng(40 + b), cfg, ticks) for b in range(arms)]
+    home = np.array(cfg.home)
+    dive = home + np.array([0.0, 1.2, 0.0, 0.0, 0.0, 0.0])  # arm 0 dives through the box's floor now and then
+    q_a = np.tile(home, (arms, 1))
+    q_b = q_a.copy()
+    for k in range(ticks):
+        targets = [s[k][0] for s in streams]
+        if (k // 400) % 2:
+            targets[0] = dive
+        ages = [s[k][1] for s in streams]
+        q_a = plain.step_arms(targets, k * dt, ages, q_a)
+        q_b = bounded.step_arms(targets, k * dt, ages, q_b)
+        np.testing.assert_array_equal(q_a, q_b, err_msg=f"tick {k}")
+    for b in range(arms):
+        assert plain.counters_of(b) == bounded.counters_of(b)
+        assert list(plain.arm(b).events) == list(bounded.arm(b).events)
+    assert plain.counters_of(0)["workspace"] > 0  # the box acted
+    assert calls["bounded"] < 0.5 * calls["plain"], calls  # and most ticks needed no FK
+    with pytest.raises(ConfigError, match="ee_reach"):
+        SafetyLayer(cfg, dt, ee_reach=[1.0, 2.0])

@@ -245,3 +245,39 @@ def test_a_sweep_is_deterministic_for_a_seed_in_one_or_two_processes():
     one, two, other = sweep(1), sweep(2), sweep(1, seed=4)
     assert one == two
     assert one["constant_velocity"]["ee_rms_mm"] != other["constant_velocity"]["ee_rms_mm"]
+
+
+def _without_wall_times(d):
+    """A summary without what the machine's speed sets (the predictors' measured compute times)."""
+    if isinstance(d, dict):
+        return {k: _without_wall_times(v) for k, v in d.items() if not str(k).startswith("predict_")}
+    if isinstance(d, list):
+        return [_without_wall_times(v) for v in d]
+    return d
+
+
+def test_sessions_run_in_lockstep_give_what_each_gives_alone(tmp_path):
+    """run_together steps one safety layer for the arms of several sessions (a sweep's latencies):
+    each session's summary, commands included, must be exactly its own run's."""
+    from stlie.runtime.session import RunOptions
+    from stlie.runtime.simulated import SimulatedSession, run_together
+
+    def sessions(log_dir):
+        out = []
+        for k, (latency, loss) in enumerate([(0.05, 0.0), (0.3, 0.1), (0.6, 0.0)]):
+            opts = RunOptions(robot="ur5e", latency=latency, jitter=0.02, loss=loss, duration=5.0, seed=k, strict=False,
+                              progress=False, log=str(log_dir / f"{k}.csv"))
+            out.append(SimulatedSession(opts, methods=["none", "constant_velocity", "oracle"], floor=k == 1))
+        return out
+
+    tmp = tmp_path
+    (tmp / "alone").mkdir()
+    (tmp / "together").mkdir()
+    alone = [s.run() for s in sessions(tmp / "alone")]
+    together = run_together(sessions(tmp / "together"))
+    assert len(together) == 3
+    for a, b in zip(alone, together):
+        assert _without_wall_times(a) == _without_wall_times(b)
+        assert a["constant_velocity"]["ee_rms_mm"] > 0
+    for k in range(3):
+        assert (tmp / "alone" / f"{k}.csv").read_text() == (tmp / "together" / f"{k}.csv").read_text()

@@ -113,12 +113,17 @@ def prepare_source(spec: SweepSpec, source: str | None) -> dict:
 
 
 _CACHE: dict = {}  #: per worker process: source index -> forecast store (kept for the source being worked on)
+_PROGRESS = None  #: per worker process: a queue for (points done) progress, set by the pool's initializer
 
 
-def run_point(spec: SweepSpec, methods: list[str], src: int, source: str | None, prepared: dict, latency_ms: float,
-              keep_series: bool) -> dict:
-    """Every method at one latency on one source; the summary entries and, if asked, the hand paths."""
-    from stlie.runtime.simulated import SimulatedSession
+def run_points(spec: SweepSpec, methods: list[str], src: int, source: str | None, prepared: dict, latencies_ms: list[float],
+               series_latency: float | None, progress=None) -> dict[float, dict]:
+    """Every method at each of ``latencies_ms`` on one source, the latencies in lockstep; per latency the summary entries.
+
+    ``series_latency`` (one of them, or None) also keeps its hand paths and joints for the figures.
+    ``progress(points)`` is told the share of the points done, now and then.
+    """
+    from stlie.runtime.simulated import SimulatedSession, run_together
 
     if src not in _CACHE:
         _CACHE.clear()
@@ -129,26 +134,50 @@ def run_point(spec: SweepSpec, methods: list[str], src: int, source: str | None,
         i = int(np.searchsorted(t, tt - 1e-6))
         return ee[i] if i < len(t) and abs(t[i] - tt) < 1e-6 else None
 
-    s = SimulatedSession(_options(spec, source, latency_ms / 1000.0, prepared["duration_s"]), methods=methods,
-                         reference=prepared["reference"], forecast_cache=_CACHE[src], floor_ee=floor_ee, keep_ee=keep_series,
-                         record_joints=keep_series)
-    summary = s.run()
-    out = {"methods": {m: summary[m] for m in methods}, "fault": summary.get("fault")}
-    if keep_series:
-        kept = s.scorer.kept
-        out["series"] = {"t": np.array([k[0] for k in kept]), "ideal": np.stack([k[1] if k[1] is not None else np.full(3, np.nan) for k in kept]),
-                         "ee": {m: np.stack([k[2][i] for k in kept]) for i, m in enumerate(methods)},
-                         "video_t": np.asarray(s.recorder.t), "video_q": s.recorder.tracks()}
+    sessions = []
+    for lat in latencies_ms:
+        keep = lat == series_latency
+        sessions.append(SimulatedSession(_options(spec, source, lat / 1000.0, prepared["duration_s"]), methods=methods,
+                                         reference=prepared["reference"], forecast_cache=_CACHE[src], floor_ee=floor_ee,
+                                         keep_ee=keep, record_joints=keep))
+    ticks = (prepared["duration_s"] + sessions[0].opts.preroll_s + 0.5) * sessions[0].rate
+    on_tick = None
+    if progress is not None:
+        def on_tick(tick: int) -> None:
+            progress(len(sessions) * min(tick / ticks, 1.0))
+    summaries = run_together(sessions, on_tick)
+    out = {}
+    for lat, s, summary in zip(latencies_ms, sessions, summaries):
+        out[lat] = {"methods": {m: summary[m] for m in methods}, "fault": summary.get("fault")}
+        if lat == series_latency:
+            kept = s.scorer.kept
+            out[lat]["series"] = {
+                "t": np.array([k[0] for k in kept]),
+                "ideal": np.stack([k[1] if k[1] is not None else np.full(3, np.nan) for k in kept]),
+                "ee": {m: np.stack([k[2][i] for k in kept]) for i, m in enumerate(methods)},
+                "video_t": np.asarray(s.recorder.t), "video_q": s.recorder.tracks()}
     return out
 
 
-def _point_task(args):
-    return args[2], args[5], run_point(*args)
+def _points_task(args):
+    task_id = args[0]
+    report = None
+    if _PROGRESS is not None:
+        def report(points: float) -> None:
+            _PROGRESS.put((task_id, points))
+    return args[3], run_points(*args[1:], progress=report)
 
 
 def _prepare_task(args):
     spec, i, source = args
     return i, prepare_source(spec, source)
+
+
+def latency_groups(latencies: list[float], groups: int) -> list[list[float]]:
+    """Latencies dealt into ``groups`` lockstep groups of near-equal size, longest first (longest horizons fill the cache)."""
+    ordered = sorted(latencies, reverse=True)
+    groups = max(1, min(groups, len(ordered)))
+    return [ordered[g::groups] for g in range(groups)]
 
 
 def _efficiency(none: float | None, method: float | None, floor: float | None) -> float | None:
@@ -197,24 +226,54 @@ def run_sweep(spec: SweepSpec, progress: bool = True) -> dict:
     prepared: dict[int, dict] = {}
     points: dict[tuple[int, float], dict] = {}
     prep_tasks = [(spec, i, s) for i, s in enumerate(spec.sources)]
+    # Lockstep groups: every latency of a source in one group (one safety step a tick for all of
+    # them), split only as far as it takes to keep every worker busy.
+    per_source = -(-workers // len(spec.sources))
     pool = None
     try:
         if workers > 1:
             import multiprocessing as mp
 
-            pool = mp.get_context("spawn").Pool(workers, initializer=_worker_init)
+            ctx = mp.get_context("spawn")
+            queue = ctx.Queue()
+            pool = ctx.Pool(workers, initializer=_worker_init, initargs=(queue,))
             results = pool.imap_unordered(_prepare_task, prep_tasks)
         else:
             results = map(_prepare_task, prep_tasks)
         for i, p in results:
             prepared[i] = p
             bar.update(1)
-        tasks = [(spec, methods, i, s, prepared[i], lat, lat == lat_series and i == 0)
-                 for i, s in enumerate(spec.sources) for lat in sorted(spec.latencies_ms, reverse=True)]  # longest first fills the cache
-        results = pool.imap(_point_task, tasks) if pool is not None else map(_point_task, tasks)
-        for i, lat, r in results:
-            points[(i, lat)] = r
-            bar.update(1)
+        tasks = [(k, spec, methods, i, s, prepared[i], group, lat_series if i == 0 else None)
+                 for k, (i, s, group) in enumerate((i, s, g) for i, s in enumerate(spec.sources)
+                                                   for g in latency_groups(spec.latencies_ms, per_source))]
+        shown = [0.0] * len(tasks)
+
+        def advance(k: int, points: float) -> None:
+            if points > shown[k]:
+                bar.update(points - shown[k])
+                shown[k] = points
+
+        if pool is None:
+            done = []
+            for task in tasks:
+                k = task[0]
+                i, out = task[3], run_points(*task[1:], progress=lambda pts, k=k: advance(k, pts))
+                done.append((k, i, out))
+        else:
+            pending = [(task[0], task[3], pool.apply_async(_points_task, (task,))) for task in tasks]
+            done = []
+            while pending:
+                try:
+                    advance(*queue.get(timeout=0.2))
+                except Exception:  # queue.Empty: nothing reported in the last 0.2 s
+                    pass
+                for entry in [e for e in pending if e[2].ready()]:
+                    pending.remove(entry)
+                    done.append((entry[0], entry[1], entry[2].get()[1]))
+        for k, i, out in done:
+            advance(k, float(len(tasks[k][6])))
+            for lat, r in out.items():
+                points[(i, lat)] = r
     finally:
         bar.close()
         if pool is not None:
@@ -265,9 +324,11 @@ def run_sweep(spec: SweepSpec, progress: bool = True) -> dict:
     }
 
 
-def _worker_init() -> None:
+def _worker_init(queue=None) -> None:
     import torch
 
+    global _PROGRESS
+    _PROGRESS = queue
     torch.set_num_threads(1)
 
 

@@ -215,7 +215,8 @@ class Session:
         self.pipelines = [self._pipeline(name, method, robot) for name, method, robot in robots] + list(extra)
         # One safety layer for every arm: each keeps its own state, the arithmetic runs once a tick.
         # The workspace box needs each arm's end effector.
-        self.safety = SafetyLayer(self.cfg, 1.0 / self.rate, ee_position=[p.ee for p in self.pipelines], arms=len(self.pipelines))
+        self.safety = SafetyLayer(self.cfg, 1.0 / self.rate, ee_position=[p.ee for p in self.pipelines], arms=len(self.pipelines),
+                                  ee_reach=self.ee_reach())
         for k, p in enumerate(self.pipelines):
             p.safety = self.safety.arm(k)
         self.ring = TickRing([p.name for p in self.pipelines], len(self.cfg.joint_names), capacity=int(self.rate * 10) + 64)
@@ -224,6 +225,24 @@ class Session:
         self.timing = LoopTiming(self.rate)
         self.fault = None
         return self.consumer
+
+    def ee_reach(self):
+        """Per joint, how far the pipelines' end effector (the description's FK) moves per radian at most; None without a model."""
+        if not self.cfg.model:
+            return None
+        from robots.description import load_model, reach_bounds
+
+        return reach_bounds(load_model(self.cfg.model), self.cfg.joint_names, self.cfg.retarget.ee_site)
+
+    def join_safety(self, layer: SafetyLayer, first: int) -> None:
+        """Have ``layer``, shared with sessions stepped in lockstep, guard this session's arms as its arms ``first``...
+
+        Whoever drives the sessions then steps ``layer`` once a tick between ``_tick_targets`` and
+        ``_tick_commands`` (``stlie.runtime.simulated.drive_together``); ``_tick`` alone no longer can.
+        """
+        self.safety, self._arm0 = layer, first
+        for k, p in enumerate(self.pipelines):
+            p.safety = layer.arm(first + k)
 
     # --- run ----------------------------------------------------------------------------
     def run(self) -> dict:
@@ -345,20 +364,29 @@ class Session:
 
     def _tick(self, now: float) -> bool:
         """One control period for every pipeline, recorded in the ring; False ends the run."""
+        i, targets, age = self._tick_targets(now)
+        cmds = self.safety.step_arms(targets, now, age, self.ring.q[i])
+        return self._tick_commands(i, targets, cmds, self.safety.state_codes)
+
+    def _tick_targets(self, now: float) -> tuple[int, list, float]:
+        """A tick's first half: every pipeline's target and its robot's measured joints (ring slot, targets, data age)."""
         ring = self.ring
         age = (now - self.last_arrival) if self.last_arrival is not None else 1e9
         i = ring.slot()
         ring.t[i] = now
         ring.latency[i] = self.link.latency() if self.link is not None else self.opts.latency
-        pipes = self.pipelines
         targets = []
-        for k, p in enumerate(pipes):
+        for k, p in enumerate(self.pipelines):
             p.last_sample = None
             targets.append(p.target(now))
             ring.q[i, k] = p.robot.read_state().position
-        cmds = self.safety.step_arms(targets, now, age, ring.q[i])
-        ring.state[i] = self.safety.state_codes  # list(SafetyState) order, as STATE_CODE
-        for k, p in enumerate(pipes):
+        return i, targets, age
+
+    def _tick_commands(self, i: int, targets: list, cmds: np.ndarray, codes: np.ndarray) -> bool:
+        """A tick's second half: the safety layer's commands (and states) to the robots and the ring; False ends the run."""
+        ring = self.ring
+        ring.state[i] = codes  # list(SafetyState) order, as STATE_CODE
+        for k, p in enumerate(self.pipelines):
             p.robot.command_positions(cmds[k])
             target = targets[k]
             p.tracking_ticks += int(ring.state[i, k] == TRACKING_CODE)
@@ -374,7 +402,7 @@ class Session:
         ring.commit()
         if self.fault is not None:
             return False
-        return not (self.demo and now - self.start > self.opts.duration)
+        return not (self.demo and ring.t[i] - self.start > self.opts.duration)
 
     def reference(self) -> Reference:
         """IK of every recording frame up to the run's duration (built once; a sweep hands one in through ``opts``)."""

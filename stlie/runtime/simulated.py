@@ -65,7 +65,10 @@ class CachedForecaster:
         key = (self.name, kp.shape, kp.tobytes(), t_last if getattr(self.predictor, "needs_time", False) else None)
         got = self.store.get(key)
         if got is None or not self._covers(got, horizon):
-            got = self.store[key] = self.forecaster.forecast(kp, horizon, t_last)
+            # At the longest horizon asked so far: runs at longer latencies, stepped in lockstep with
+            # this one, ask for this window later and then find it.
+            longest = self.store[("longest", self.name)] = max(horizon, self.store.get(("longest", self.name), 0))
+            got = self.store[key] = self.forecaster.forecast(kp, min(longest, self.max_horizon), t_last)
             self.store.pop(("keypoints",) + key, None)
         frames, lengths, fell_back, failed = got
         out = frames if frames is None else frames[: horizon + 1]
@@ -156,7 +159,11 @@ class SimulatedSession(Session):
         p.runner = FixedRunner(recording_trajectory(self.rec, self.start))
         return p
 
-    def run(self) -> dict:
+    def set_now(self, t: float) -> None:
+        self.now = t
+
+    def build(self) -> list:
+        """Robots, pipelines and scorer for a run (``Session.setup``); returns the robots :func:`drive` steps."""
         robots = self._make_robots()
         self.start = 0.5 + self.opts.preroll_s  # as the live run: half a second, then the pre-roll
         extra = []
@@ -165,11 +172,45 @@ class SimulatedSession(Session):
             robots.append(("floor", "floor", robot))
             extra.append(self._floor_pipeline(robot))
         self.setup([r for r in robots if r[0] != "floor"], extra, floor_ee=self.floor_ee, keep_ee=self.keep_ee)
+        return [r for _, _, r in robots]
+
+    def run(self) -> dict:
+        robots = self.build()
         try:
-            drive(self, [r for _, _, r in robots], lambda t: setattr(self, "now", t))
+            drive(self, robots, self.set_now)
         finally:
             self.summary["clock"] = "simulated"
         return self.summary
+
+
+def run_together(sessions: Sequence[SimulatedSession], on_tick=None) -> list[dict]:
+    """Run several simulated sessions of one robot and clock in lockstep, every arm under one safety layer.
+
+    The same runs as each session's own :meth:`~SimulatedSession.run` (each arm's safety
+    arithmetic is its own; ``tests/test_sweep.py`` checks the summaries agree), but the layer's
+    per-tick cost, most of it fixed, is paid once for all of them: a sweep runs every latency
+    of a source this way. ``on_tick(tick)`` is called every 256 ticks (progress).
+    """
+    from robots.safety import SafetyLayer
+
+    if not sessions:
+        return []
+    rate, cfg = sessions[0].rate, sessions[0].cfg
+    if any(s.rate != rate or s.cfg.name != cfg.name for s in sessions):
+        raise ValueError("sessions run together must drive the same robot at the same control rate")
+    runs = [(s, s.build(), s.set_now) for s in sessions]
+    pipes = [p for s in sessions for p in s.pipelines]
+    layer = SafetyLayer(cfg, 1.0 / rate, ee_position=[p.ee for p in pipes], arms=len(pipes), ee_reach=sessions[0].ee_reach())
+    first = 0
+    for s in sessions:
+        s.join_safety(layer, first)
+        first += len(s.pipelines)
+    try:
+        drive_together(runs, layer, on_tick)
+    finally:
+        for s in sessions:
+            s.summary["clock"] = "simulated"
+    return [s.summary for s in sessions]
 
 
 def drive(session: Session, robots: list, set_now) -> dict:
@@ -179,47 +220,111 @@ def drive(session: Session, robots: list, set_now) -> dict:
     robots must follow that clock (sim robots on it, or stepping one control period per command).
     The summary is written on every exit path, as the live run does.
     """
-    opts = session.opts
-    rec = session.rec
-    step = float(np.median(np.diff(rec.times))) if len(rec.times) > 1 else 0.02
-    pre = np.arange(-opts.preroll_s, 0.0, step) if opts.preroll_s > 0 else np.zeros(0)
-    times = np.concatenate([pre, rec.times])
-    poses = np.concatenate([np.repeat(rec.keypoints[:1], len(pre), axis=0), rec.keypoints])
-    keep = times <= opts.duration + 1e-9
-    capture = session.start + times[keep]
-    poses = poses[keep]
-    arrival, kept = link_arrivals(capture, opts.latency, opts.jitter, opts.loss, opts.seed)
-    order = [i for i in np.argsort(arrival, kind="stable") if kept[i]]
-    dt = 1.0 / session.rate
-    k, n_frames = 0, len(order)
+    return drive_together([(session, robots, set_now)], None)[0]
+
+
+class _Feed:
+    """A session's recording as frames over the link model: what arrives by each tick."""
+
+    def __init__(self, session: Session):
+        opts, rec = session.opts, session.rec
+        step = float(np.median(np.diff(rec.times))) if len(rec.times) > 1 else 0.02
+        pre = np.arange(-opts.preroll_s, 0.0, step) if opts.preroll_s > 0 else np.zeros(0)
+        times = np.concatenate([pre, rec.times])
+        poses = np.concatenate([np.repeat(rec.keypoints[:1], len(pre), axis=0), rec.keypoints])
+        keep = times <= opts.duration + 1e-9
+        self.capture = session.start + times[keep]
+        self.poses = poses[keep]
+        self.arrival, kept = link_arrivals(self.capture, opts.latency, opts.jitter, opts.loss, opts.seed)
+        self.order = [i for i in np.argsort(self.arrival, kind="stable") if kept[i]]
+        self.k = 0
+
+    def deliver(self, session: Session, now: float, set_now) -> None:
+        """Every frame that has arrived by ``now`` into the session; the predictors run at each arrival."""
+        order, arrival = self.order, self.arrival
+        while self.k < len(order) and arrival[order[self.k]] <= now:
+            i = order[self.k]
+            self.k += 1
+            if session.receive(float(self.capture[i]), self.poses[i], float(arrival[i])):
+                set_now(float(arrival[i]))  # the predictor runs at the frame's arrival
+                for p in session.pipelines:
+                    p.runner.step()
+                set_now(now)
+
+
+def drive_together(runs: list, layer, on_tick=None) -> list[dict]:
+    """:func:`drive` for several (session, robots, set_now) on one clock grid, stepped tick by tick together.
+
+    With ``layer`` None there is one session and its own ``_tick`` runs. Otherwise every
+    session's arms are in ``layer`` (``Session.join_safety``, in ``runs`` order) and it is stepped
+    once a tick for all; a session that ends (a fault) leaves its arms there without targets.
+    """
+    sessions = [r[0] for r in runs]
+    dt = 1.0 / sessions[0].rate
+    feeds = [_Feed(s) for s in sessions]
+    spans = []
+    first = 0
+    for s in sessions:
+        spans.append(slice(first, first + len(s.pipelines)))
+        first += len(s.pipelines)
+    active = list(range(len(runs)))
+    last_q = [None] * len(runs)
     try:
-        for robot in robots:
-            robot.connect()
+        for _, robots, _ in runs:
+            for robot in robots:
+                robot.connect()
         tick = 0
-        while True:
+        while active:
             now = tick * dt
-            set_now(now)
-            while k < n_frames and arrival[order[k]] <= now:
-                i = order[k]
-                k += 1
-                if session.receive(float(capture[i]), poses[i], float(arrival[i])):
-                    set_now(float(arrival[i]))  # the predictor runs at the frame's arrival
-                    for p in session.pipelines:
-                        p.runner.step()
+            if layer is None:
+                s, _, set_now = runs[0]
+                set_now(now)
+                feeds[0].deliver(s, now, set_now)
+                s.timing.record(now, 0.0)
+                if not s._tick(now):
+                    active = []
+            else:
+                parts = {}
+                for j in active:
+                    s, _, set_now = runs[j]
                     set_now(now)
-            session.timing.record(now, 0.0)
-            if not session._tick(now):
-                break
+                    feeds[j].deliver(s, now, set_now)
+                    s.timing.record(now, 0.0)
+                    parts[j] = s._tick_targets(now)
+                targets, ages, current = [], [], []
+                for j in range(len(runs)):
+                    n = spans[j].stop - spans[j].start
+                    if j in parts:
+                        i, t, age = parts[j]
+                        last_q[j] = sessions[j].ring.q[i]
+                        targets += t
+                        ages += [age] * n
+                    else:  # ended: its arms wait for the others, untargeted
+                        targets += [None] * n
+                        ages += [1e9] * n
+                    current.append(last_q[j])
+                cmds = layer.step_arms(targets, now, np.asarray(ages), np.concatenate(current))
+                codes = layer.state_codes
+                for j in list(active):
+                    i, t, _ = parts[j]
+                    if not sessions[j]._tick_commands(i, t, cmds[spans[j]], codes[spans[j]]):
+                        active.remove(j)
             if tick % 256 == 0:
-                session.consumer.drain()
+                for s in sessions:
+                    s.consumer.drain()
+                if on_tick is not None:
+                    on_tick(tick)
             tick += 1
     except BaseException as exc:
-        session.fault = session.fault or f"{type(exc).__name__}: {exc}"
+        for s in sessions:
+            s.fault = s.fault or f"{type(exc).__name__}: {exc}"
         raise
     finally:
-        for robot in robots:
-            robot.disconnect()
-        session.consumer.close()
-        session.summary = session._summary(session.timing)
-        session._render()
-    return session.summary
+        for _, robots, _ in runs:
+            for robot in robots:
+                robot.disconnect()
+        for s in sessions:
+            s.consumer.close()
+            s.summary = s._summary(s.timing)
+            s._render()
+    return [s.summary for s in sessions]
