@@ -19,6 +19,7 @@ is applied to the home end-effector orientation and tracked as well.
 
 from __future__ import annotations
 
+import math
 from typing import Mapping
 
 import daqp
@@ -175,7 +176,7 @@ class IKRetargeter:
     def solve(self, position: np.ndarray, rotation: np.ndarray | None = None) -> np.ndarray:
         """Joint angles (config order) putting ee_site at ``position`` (and ``rotation`` if given)."""
         position = np.asarray(position, dtype=float)
-        if position.shape != (3,) or not np.all(np.isfinite(position)):
+        if position.shape != (3,) or (not math.isfinite(np.add.reduce(position)) and not np.all(np.isfinite(position))):
             raise PoseError(f"IK target position must be 3 finite numbers (m), got {position}")
         cost = self._orientation_cost if rotation is not None else 0.0
         if cost != self._cost_set:  # mink rebuilds the task's weights on every set: only when it changes
@@ -193,12 +194,12 @@ class IKRetargeter:
                 self.failures += 1  # keep the last solution rather than move on a failed QP
                 break
             self.configuration.integrate_inplace(vel, 1.0)
-            err = float(np.linalg.norm(self.configuration.data.site_xpos[self._site] - position))
+            err = math.dist(self.configuration.data.site_xpos[self._site], position)
             if err < self.tolerance and rotation is None:
                 break
         self._cold = False
         self.last_error, self.last_iterations = err, done
-        return np.clip(self.configuration.q[self._qadr], self.lower, self.upper)
+        return np.minimum(np.maximum(self.configuration.q[self._qadr], self.lower), self.upper)
 
     def _direct_qp_possible(self) -> bool:
         """Whether :meth:`_step` may build mink's QP itself: hinge/slide joints only, every task term as assumed."""

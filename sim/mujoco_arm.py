@@ -138,9 +138,10 @@ class MujocoArm:
     def step(self, n: int = 1) -> None:
         """Advance the physics by ``n`` timesteps."""
         mujoco.mj_step(self.model, self.data, nstep=int(n))
-        if not np.isfinite(self.data.qpos).all():
+        if not math.isfinite(np.add.reduce(self.data.qpos)):  # one reduction: any NaN or inf makes the sum non-finite
             raise RobotError(f"{self.model_name}: simulation diverged (non-finite joint positions)")
-        self._sync_viewer()
+        if self._viewer is not None:
+            self._sync_viewer()
 
     def step_until(self, t_sim: float) -> int:
         """Step until simulated time reaches ``t_sim`` (to the nearest timestep); returns steps taken."""

@@ -76,6 +76,7 @@ class SimRobot(RobotBase):
         self._start = home
         self._period = 1.0 / config.control_rate_hz
         self._t0 = 0.0
+        self._advanced_to: float | None = None  #: the clock reading the physics was last advanced to
         self._connected = False
         self.response_tau = float(response_tau)
         self._filtered: np.ndarray | None = None
@@ -98,6 +99,7 @@ class SimRobot(RobotBase):
         self.arm.reset(np.clip(full, self.arm.lower_limits, self.arm.upper_limits))
         self._filtered = None
         self._t0 = self._clock()
+        self._advanced_to = None
         self._connected = True
         if self._want_viewer:
             self.arm.open_viewer()
@@ -160,7 +162,10 @@ class SimRobot(RobotBase):
 
     def _advance(self) -> None:
         if self.realtime:
-            self.arm.step_until(self._clock() - self._t0)
+            now = self._clock()
+            if now != self._advanced_to:  # a command right after a reading finds the physics already there
+                self._advanced_to = now
+                self.arm.step_until(now - self._t0)
 
     def _stamp(self) -> float:
         # Without real time the reading is stamped on the simulated clock, so stamps stay consistent with motion.

@@ -386,12 +386,13 @@ class Session:
         """A tick's second half: the safety layer's commands (and states) to the robots and the ring; False ends the run."""
         ring = self.ring
         ring.state[i] = codes  # list(SafetyState) order, as STATE_CODE
+        ring.cmd[i] = cmds
+        tracking = (codes == TRACKING_CODE).tolist()
         for k, p in enumerate(self.pipelines):
             p.robot.command_positions(cmds[k])
             target = targets[k]
-            p.tracking_ticks += int(ring.state[i, k] == TRACKING_CODE)
+            p.tracking_ticks += tracking[k]
             ring.target[i, k] = np.nan if target is None else target
-            ring.cmd[i, k] = cmds[k]
             if p.last_sample is not None:
                 ring.t_sample[i, k] = p.last_sample[0]
                 ring.wrist[i, k] = p.last_sample[1][SIDES[p.side][2]]

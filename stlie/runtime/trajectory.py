@@ -9,6 +9,7 @@ R(a) = R_k exp(a log(R_k^T R_{k+1})).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,7 +53,7 @@ class Trajectory:
         last = len(self.frames) - 1
         beyond = last > 0 and x > last + 1e-9
         x = min(max(x, 0.0), float(last))
-        k = min(int(np.floor(x)), max(last - 1, 0))
+        k = min(math.floor(x), max(last - 1, 0))
         return k, (x - k if last > 0 else 0.0), beyond
 
     def sample_frame(self, t: float) -> tuple[np.ndarray, bool]:
