@@ -42,3 +42,14 @@ def test_the_oracle_is_the_loops_ceiling_and_the_default_forecaster_helps_on_the
     assert default["compensated"]["forecast_wrist_rms_mm"] < 0.85 * default["none"]["forecast_wrist_rms_mm"]
     assert default["compensated"]["ee_rms_mm"] < 0.9 * none
     assert oracle["compensated"]["ee_rms_mm"] <= default["compensated"]["ee_rms_mm"]
+
+
+def test_a_recording_read_at_many_times_at_once_equals_reading_each():
+    """The oracle reads its whole horizon with at_many; it must be at() exactly, ends and clamps included."""
+    from stlie.runtime.sources import load_source
+
+    rec = load_source(None)
+    ts = np.concatenate([np.linspace(-1.0, rec.duration_s + 1.0, 3001), rec.times[:40], [rec.times[-1]]])
+    one_by_one = np.stack([rec.at(t) for t in ts])
+    np.testing.assert_array_equal(rec.at_many(ts), one_by_one)
+    assert np.ptp(one_by_one[:, 5, 0]) > 0.05  # the wrist moved over these times

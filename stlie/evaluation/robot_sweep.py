@@ -1,10 +1,12 @@
 """Latency sweep in robot space: the live loop's own code on a simulated clock, per source, latency and method.
 
-For every source: the scoring reference (IK of every recording frame) and one floor run (the
-arm driven by the recording itself at zero latency, under the same limits). Then, for every
-latency, one :class:`~stlie.runtime.simulated.SimulatedSession` runs every method side by side
-on the same received stream, scored against the reference and the floor arm. Forecasts are
-shared between the latencies of one source (same seed: same windows, only the horizon differs).
+For every source: the scoring reference (IK of every recording frame) and the floor run (the
+arm driven by the recording itself at zero latency, under the same limits); for every latency,
+one :class:`~stlie.runtime.simulated.SimulatedSession` runs every method side by side on the
+same received stream, scored against the reference and the floor arm. The floor and all the
+latencies of a source run in lockstep (``run_together``: one safety step a tick for every arm),
+in as many groups of latencies as it takes to keep the workers busy. Forecasts are shared
+between the latencies of one source (same seed: same windows, only the horizon differs).
 
 Efficiency = (none - method) / (none - floor) on end-effector RMS: the share of the latency
 error a method removes (1 = all of it, 0 = none, negative = it makes things worse).
@@ -99,59 +101,80 @@ def _options(spec: SweepSpec, source: str | None, latency_s: float, duration: fl
                       progress=False, seed=spec.seed, strict=False)
 
 
-def prepare_source(spec: SweepSpec, source: str | None) -> dict:
-    """The source's reference and its floor run (zero latency, no jitter, the recording itself)."""
+def floor_session(spec: SweepSpec, source: str | None):
+    """The source's floor run, not yet run: zero latency, no jitter, the recording itself (its ``reference()`` scores every run)."""
     from stlie.runtime.simulated import SimulatedSession
 
     opts = _options(spec, source, 0.0, spec.duration_s)
     opts.jitter = 0.0
-    s = SimulatedSession(opts, methods=[], floor=True, keep_ee=True)
-    summary = s.run()
-    kept = s.scorer.kept
-    return {"name": s.rec.name, "duration_s": s.opts.duration, "reference": s.reference(), "floor": summary["floor"],
-            "floor_t": np.array([k[0] for k in kept]), "floor_ee": np.stack([k[2][0] for k in kept])}
+    return SimulatedSession(opts, methods=[], floor=True, keep_ee=True)
+
+
+class FloorPath:
+    """The floor arm's end effector at a scored tick, read from its scorer as the lockstep run fills it.
+
+    Every session of a group scores on the same clock grid with the same stride, and the floor
+    session is drained first each time, so the ticks asked for are already there.
+    """
+
+    def __init__(self, floor, rate_hz: float):
+        self.kept = floor.scorer.kept
+        self.rate = rate_hz
+        self.at_tick: dict[int, np.ndarray] = {}
+        self.read = 0
+
+    def __call__(self, t: float):
+        key = round(t * self.rate)
+        while key not in self.at_tick and self.read < len(self.kept):
+            tk, _, ees = self.kept[self.read]
+            self.at_tick[round(tk * self.rate)] = ees[0]
+            self.read += 1
+        return self.at_tick.get(key)
 
 
 _CACHE: dict = {}  #: per worker process: source index -> forecast store (kept for the source being worked on)
 _PROGRESS = None  #: per worker process: a queue for (points done) progress, set by the pool's initializer
 
 
-def run_points(spec: SweepSpec, methods: list[str], src: int, source: str | None, prepared: dict, latencies_ms: list[float],
-               series_latency: float | None, progress=None) -> dict[float, dict]:
-    """Every method at each of ``latencies_ms`` on one source, the latencies in lockstep; per latency the summary entries.
+def run_points(spec: SweepSpec, methods: list[str], src: int, source: str | None, latencies_ms: list[float],
+               series_latency: float | None, progress=None) -> dict:
+    """Every method at each of ``latencies_ms`` on one source, in lockstep with the source's floor arm.
 
-    ``series_latency`` (one of them, or None) also keeps its hand paths and joints for the figures.
-    ``progress(points)`` is told the share of the points done, now and then.
+    Returns ``{"name", "duration_s", "floor": the floor run's summary, "points": latency -> the
+    methods' summaries}``. ``series_latency`` (one of them, or None) also keeps its hand paths and
+    joints for the figures. ``progress(points)`` is told the share of the points done, now and then.
     """
     from stlie.runtime.simulated import SimulatedSession, run_together
 
     if src not in _CACHE:
         _CACHE.clear()
         _CACHE[src] = {}
-    t, ee = prepared["floor_t"], prepared["floor_ee"]
-
-    def floor_ee(tt: float):  # the floor arm at the same scored tick (same clock grid, same stride)
-        i = int(np.searchsorted(t, tt - 1e-6))
-        return ee[i] if i < len(t) and abs(t[i] - tt) < 1e-6 else None
-
+    floor = floor_session(spec, source)
+    duration = floor.opts.duration  # cut to the recording
+    reference = floor.reference()
     sessions = []
     for lat in latencies_ms:
         keep = lat == series_latency
-        sessions.append(SimulatedSession(_options(spec, source, lat / 1000.0, prepared["duration_s"]), methods=methods,
-                                         reference=prepared["reference"], forecast_cache=_CACHE[src], floor_ee=floor_ee,
-                                         keep_ee=keep, record_joints=keep))
-    ticks = (prepared["duration_s"] + sessions[0].opts.preroll_s + 0.5) * sessions[0].rate
+        sessions.append(SimulatedSession(_options(spec, source, lat / 1000.0, duration), methods=methods, reference=reference,
+                                         forecast_cache=_CACHE[src], keep_ee=keep, record_joints=keep))
+    ticks = (duration + floor.opts.preroll_s + 0.5) * floor.rate
     on_tick = None
     if progress is not None:
         def on_tick(tick: int) -> None:
             progress(len(sessions) * min(tick / ticks, 1.0))
-    summaries = run_together(sessions, on_tick)
-    out = {}
-    for lat, s, summary in zip(latencies_ms, sessions, summaries):
-        out[lat] = {"methods": {m: summary[m] for m in methods}, "fault": summary.get("fault")}
+
+    def hook(sessions_built):  # the floor session's scorer exists once it is built
+        path = FloorPath(floor, floor.rate)
+        for s in sessions_built[1:]:
+            s.scorer.floor_ee = path
+
+    summaries = run_together([floor] + sessions, on_tick, on_built=hook)
+    out = {"name": floor.rec.name, "duration_s": duration, "floor": summaries[0]["floor"], "points": {}}
+    for lat, s, summary in zip(latencies_ms, sessions, summaries[1:]):
+        point = out["points"][lat] = {"methods": {m: summary[m] for m in methods}, "fault": summary.get("fault")}
         if lat == series_latency:
             kept = s.scorer.kept
-            out[lat]["series"] = {
+            point["series"] = {
                 "t": np.array([k[0] for k in kept]),
                 "ideal": np.stack([k[1] if k[1] is not None else np.full(3, np.nan) for k in kept]),
                 "ee": {m: np.stack([k[2][i] for k in kept]) for i, m in enumerate(methods)},
@@ -165,12 +188,7 @@ def _points_task(args):
     if _PROGRESS is not None:
         def report(points: float) -> None:
             _PROGRESS.put((task_id, points))
-    return args[3], run_points(*args[1:], progress=report)
-
-
-def _prepare_task(args):
-    spec, i, source = args
-    return i, prepare_source(spec, source)
+    return run_points(*args[1:], progress=report)
 
 
 def latency_groups(latencies: list[float], groups: int) -> list[list[float]]:
@@ -222,46 +240,32 @@ def run_sweep(spec: SweepSpec, progress: bool = True) -> dict:
         lat_series = min(spec.latencies_ms, key=lambda x: abs(x - 200.0))
     t0 = time.perf_counter()
     workers = max(1, int(spec.workers))
-    bar = _bar(len(spec.sources) * (1 + len(spec.latencies_ms)), progress)
+    bar = _bar(len(spec.sources) * len(spec.latencies_ms), progress)
     prepared: dict[int, dict] = {}
     points: dict[tuple[int, float], dict] = {}
-    prep_tasks = [(spec, i, s) for i, s in enumerate(spec.sources)]
-    # Lockstep groups: every latency of a source in one group (one safety step a tick for all of
-    # them), split only as far as it takes to keep every worker busy.
+    # Lockstep groups: every latency of a source in one group with its floor arm (one safety step
+    # a tick for all of them), split only as far as it takes to keep every worker busy.
     per_source = -(-workers // len(spec.sources))
+    tasks = [(k, spec, methods, i, s, group, lat_series if i == 0 else None)
+             for k, (i, s, group) in enumerate((i, s, g) for i, s in enumerate(spec.sources)
+                                               for g in latency_groups(spec.latencies_ms, per_source))]
+    shown = [0.0] * len(tasks)
+
+    def advance(k: int, points_done: float) -> None:
+        if points_done > shown[k]:
+            shown[k] = points_done
+            bar.show(sum(shown))
+
     pool = None
     try:
+        done = []
         if workers > 1:
             import multiprocessing as mp
 
             ctx = mp.get_context("spawn")
             queue = ctx.Queue()
             pool = ctx.Pool(workers, initializer=_worker_init, initargs=(queue,))
-            results = pool.imap_unordered(_prepare_task, prep_tasks)
-        else:
-            results = map(_prepare_task, prep_tasks)
-        for i, p in results:
-            prepared[i] = p
-            bar.update(1)
-        tasks = [(k, spec, methods, i, s, prepared[i], group, lat_series if i == 0 else None)
-                 for k, (i, s, group) in enumerate((i, s, g) for i, s in enumerate(spec.sources)
-                                                   for g in latency_groups(spec.latencies_ms, per_source))]
-        shown = [0.0] * len(tasks)
-
-        def advance(k: int, points: float) -> None:
-            if points > shown[k]:
-                bar.update(points - shown[k])
-                shown[k] = points
-
-        if pool is None:
-            done = []
-            for task in tasks:
-                k = task[0]
-                i, out = task[3], run_points(*task[1:], progress=lambda pts, k=k: advance(k, pts))
-                done.append((k, i, out))
-        else:
             pending = [(task[0], task[3], pool.apply_async(_points_task, (task,))) for task in tasks]
-            done = []
             while pending:
                 try:
                     advance(*queue.get(timeout=0.2))
@@ -269,10 +273,15 @@ def run_sweep(spec: SweepSpec, progress: bool = True) -> dict:
                     pass
                 for entry in [e for e in pending if e[2].ready()]:
                     pending.remove(entry)
-                    done.append((entry[0], entry[1], entry[2].get()[1]))
-        for k, i, out in done:
-            advance(k, float(len(tasks[k][6])))
-            for lat, r in out.items():
+                    done.append((entry[0], entry[1], entry[2].get()))
+        else:
+            for task in tasks:
+                k = task[0]
+                done.append((k, task[3], run_points(*task[1:], progress=lambda pts, k=k: advance(k, pts))))
+        for k, i, out in sorted(done, key=lambda d: d[0]):
+            advance(k, float(len(tasks[k][5])))
+            prepared.setdefault(i, out)  # every group of a source runs the same floor: the first one's
+            for lat, r in out["points"].items():
                 points[(i, lat)] = r
     finally:
         bar.close()
@@ -339,7 +348,7 @@ def machine() -> str:
 
 
 class _NoBar:
-    def update(self, n: int) -> None:
+    def show(self, done: float) -> None:
         pass
 
     def close(self) -> None:
@@ -351,4 +360,10 @@ def _bar(total: int, show: bool):
         return _NoBar()
     from tqdm import tqdm
 
-    return tqdm(total=total, desc="sweep", unit="run")
+    class Bar(tqdm):
+        def show(self, done: float) -> None:
+            """Set the points done (a sum of shares: set, not added, so float round-off cannot pass the total)."""
+            self.n = min(round(done, 2), self.total)
+            self.refresh()
+
+    return Bar(total=total, desc="sweep", unit="run")

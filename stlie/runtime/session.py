@@ -180,7 +180,7 @@ class Session:
     def _truth_frames(self, t_last: float, horizon: int, rate_hz: float) -> np.ndarray:
         """The oracle's forecast: the recording's arm_lie frames at t_last + k / rate, k = 1..horizon."""
         times = t_last + np.arange(1, horizon + 1) / rate_hz - (self.start or 0.0)
-        kp = np.stack([self.rec.at(t) for t in times])
+        kp = self.rec.at_many(times)
         return keypoints_to_arm_lie(kp)[0]
 
     def _pipeline(self, name: str, method: str, robot) -> Pipeline:

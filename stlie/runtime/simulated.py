@@ -183,13 +183,15 @@ class SimulatedSession(Session):
         return self.summary
 
 
-def run_together(sessions: Sequence[SimulatedSession], on_tick=None) -> list[dict]:
+def run_together(sessions: Sequence[SimulatedSession], on_tick=None, on_built=None) -> list[dict]:
     """Run several simulated sessions of one robot and clock in lockstep, every arm under one safety layer.
 
     The same runs as each session's own :meth:`~SimulatedSession.run` (each arm's safety
     arithmetic is its own; ``tests/test_sweep.py`` checks the summaries agree), but the layer's
     per-tick cost, most of it fixed, is paid once for all of them: a sweep runs every latency
-    of a source this way. ``on_tick(tick)`` is called every 256 ticks (progress).
+    of a source this way. ``on_tick(tick)`` is called every 256 ticks (progress),
+    ``on_built(sessions)`` once they are built (pipelines and scorers exist), before the first tick.
+    Each tick the sessions are drained in order, so a later one may score against an earlier one's.
     """
     from robots.safety import SafetyLayer
 
@@ -199,6 +201,8 @@ def run_together(sessions: Sequence[SimulatedSession], on_tick=None) -> list[dic
     if any(s.rate != rate or s.cfg.name != cfg.name for s in sessions):
         raise ValueError("sessions run together must drive the same robot at the same control rate")
     runs = [(s, s.build(), s.set_now) for s in sessions]
+    if on_built is not None:
+        on_built(list(sessions))
     pipes = [p for s in sessions for p in s.pipelines]
     layer = SafetyLayer(cfg, 1.0 / rate, ee_position=[p.ee for p in pipes], arms=len(pipes), ee_reach=sessions[0].ee_reach())
     first = 0

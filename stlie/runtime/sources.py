@@ -34,6 +34,15 @@ class Recording:
         """Keypoints at time t (s from the start), linearly interpolated, clamped at the ends."""
         return interp_row(self.times, self.keypoints, t)
 
+    def at_many(self, t: np.ndarray) -> np.ndarray:
+        """:meth:`at` for each of the times ``t`` at once: (len(t), 6, 3), the same arithmetic per time."""
+        times = self.times
+        t = np.asarray(t, dtype=float)
+        k = np.clip(np.searchsorted(times, t) - 1, 0, len(times) - 2)
+        t0, t1 = times[k], times[k + 1]
+        a = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)[:, None, None]
+        return (1 - a) * self.keypoints[k] + a * self.keypoints[k + 1]
+
 
 def interp_row(times: np.ndarray, values: np.ndarray, t: float) -> np.ndarray:
     """values[k] (any shape per row) linearly interpolated at time t over increasing ``times``, clamped at the ends."""
