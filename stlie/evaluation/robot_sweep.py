@@ -14,6 +14,7 @@ error a method removes (1 = all of it, 0 = none, negative = it makes things wors
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -163,10 +164,18 @@ def run_points(spec: SweepSpec, methods: list[str], src: int, source: str | None
         def on_tick(tick: int) -> None:
             progress(len(sessions) * min(tick / ticks, 1.0))
 
+    # The longest horizon any of them will ask for: the longest latency, 3 sigma of jitter, two frame
+    # intervals of age. Computed at it from the first request on, each window's forecast serves every
+    # latency (the shorter ones ask first in lockstep); a longer request still recomputes.
+    reach_s = max(latencies_ms) / 1000.0 + 3.0 * spec.jitter_s + 2.0 / spec.source_rate
+
     def hook(sessions_built):  # the floor session's scorer exists once it is built
         path = FloorPath(floor, floor.rate)
         for s in sessions_built[1:]:
             s.scorer.floor_ee = path
+            for p in s.pipelines:
+                r = p.runner
+                r.forecaster.expect(min(math.ceil((reach_s + r.lead_s + r.margin_s) * r.rate), r.forecaster.max_horizon))
 
     summaries = run_together([floor] + sessions, on_tick, on_built=hook)
     out = {"name": floor.rec.name, "duration_s": duration, "floor": summaries[0]["floor"], "points": {}}

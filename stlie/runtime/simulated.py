@@ -75,6 +75,14 @@ class CachedForecaster:
         self._served = (out, key)
         return out, lengths, fell_back, failed
 
+    def expect(self, horizon: int) -> None:
+        """Compute every forecast at least ``horizon`` frames long: runs at longer latencies, in lockstep, then reuse it.
+
+        Only a hint: a request longer still recomputes (the stored forecast must cover it).
+        """
+        key = ("longest", self.name)
+        self.store[key] = max(int(horizon), self.store.get(key, 0))
+
     def keypoints(self, frames: np.ndarray, lengths: np.ndarray) -> np.ndarray:
         """Torso keypoints of ``frames``; for the forecast just served, converted once per stored forecast and sliced."""
         if self._served is None or frames is not self._served[0]:
