@@ -240,7 +240,7 @@ class Session:
         Whoever drives the sessions then steps ``layer`` once a tick between ``_tick_targets`` and
         ``_tick_commands`` (``stlie.runtime.simulated.drive_together``); ``_tick`` alone no longer can.
         """
-        self.safety, self._arm0 = layer, first
+        self.safety = layer
         for k, p in enumerate(self.pipelines):
             p.safety = layer.arm(first + k)
 
