@@ -67,7 +67,8 @@ class CachedForecaster:
         if got is None or not self._covers(got, horizon):
             # At the longest horizon asked so far: runs at longer latencies, stepped in lockstep with
             # this one, ask for this window later and then find it.
-            longest = self.store[("longest", self.name)] = max(horizon, self.store.get(("longest", self.name), 0))
+            self.expect(horizon)
+            longest = self.store[("longest", self.name)]
             got = self.store[key] = self.forecaster.forecast(kp, min(longest, self.max_horizon), t_last)
             self.store.pop(("keypoints",) + key, None)
         frames, lengths, fell_back, failed = got
