@@ -32,6 +32,7 @@ __all__ = [
     "matrix_to_quaternion",
     "quaternion_to_matrix",
     "project_to_so3",
+    "geodesic_blend",
 ]
 
 
@@ -276,3 +277,45 @@ def project_to_so3(m: Array) -> Array:
     d = np.sign(np.linalg.det(u @ vh))
     u = np.concatenate([u[..., :2], u[..., 2:] * d[..., None, None]], axis=-1)
     return u @ vh
+
+
+def _rotvec_to_quaternion(w: np.ndarray) -> np.ndarray:
+    """(..., 3) axis-angle -> (..., 4) unit quaternion (w, x, y, z); sin(t/2)/t by its series near 0."""
+    t2 = np.einsum("...i,...i->...", w, w)
+    small = t2 < 1e-6
+    t = np.sqrt(np.where(small, 1.0, t2))
+    half = np.where(small, 0.5 - t2 / 48.0, np.sin(0.5 * t) / t)
+    return np.concatenate([np.where(small, 1.0 - t2 / 8.0, np.cos(0.5 * t))[..., None], half[..., None] * w], axis=-1)
+
+
+def _quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+def _quaternion_to_rotvec(q: np.ndarray) -> np.ndarray:
+    """(..., 4) unit quaternion -> (..., 3) axis-angle with angle <= pi (the sign of q does not matter)."""
+    q = np.where(q[..., :1] < 0.0, -q, q)
+    v = q[..., 1:]
+    n2 = np.einsum("...i,...i->...", v, v)
+    small = n2 < 1e-12
+    n = np.sqrt(np.where(small, 1.0, n2))
+    w = np.where(small, 1.0, q[..., 0])
+    scale = np.where(small, 2.0 / w * (1.0 - n2 / (3.0 * w * w)), 2.0 * np.arctan2(n, q[..., 0]) / n)
+    return scale[..., None] * v
+
+
+def geodesic_blend(w0: np.ndarray, w1: np.ndarray, s) -> np.ndarray:
+    """Point s of the way from rotation w0 to w1 on SO(3), all as (..., 3) axis-angle: log(R0 exp(s log(R0^T R1))).
+
+    NumPy only, through unit quaternions (slerp): no 3x3 matrices, so a forecast's few hundred
+    bones blend in a fraction of the matrix route's time. ``s`` broadcasts against the leading axes.
+    """
+    q0 = _rotvec_to_quaternion(np.asarray(w0, dtype=float))
+    q1 = _rotvec_to_quaternion(np.asarray(w1, dtype=float))
+    conj = q0 * np.array([1.0, -1.0, -1.0, -1.0])
+    rel = _quaternion_to_rotvec(_quaternion_multiply(conj, q1))  # log(R0^T R1), angle <= pi
+    step = _rotvec_to_quaternion(np.asarray(s, dtype=float)[..., None] * rel)
+    return _quaternion_to_rotvec(_quaternion_multiply(q0, step))

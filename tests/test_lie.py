@@ -125,3 +125,19 @@ def test_min_rotation_torch_gradient_finite_for_parallel_bones():
     v = torch.tensor([[0.0, 0.0, 2.0]], dtype=torch.float64, requires_grad=True)
     lie.min_rotation(u, v).sum().backward()
     assert torch.all(torch.isfinite(u.grad)) and torch.all(torch.isfinite(v.grad))
+
+
+@pytest.mark.parametrize("scale", [1e-9, 1e-4, 0.01, 1.0, 3.0])
+def test_geodesic_blend_is_the_matrix_route(scale):
+    """The quaternion blend is log(R0 exp(s log(R0^T R1))) as a rotation, at every size of angle."""
+    rng = np.random.default_rng(int(scale * 1e9) % 1000)
+    w0, w1 = rng.normal(size=(400, 3)) * scale, rng.normal(size=(400, 3)) * scale
+    s = np.concatenate([[0.0, 1.0], rng.random(398)])
+    r0 = lie.exp(w0)
+    want = r0 @ lie.exp(s[:, None] * lie.log(np.swapaxes(r0, -1, -2) @ lie.exp(w1)))
+    got = lie.exp(lie.geodesic_blend(w0, w1, s))
+    assert np.abs(got - want).max() < 1e-9
+    assert np.allclose(lie.exp(lie.geodesic_blend(w0, w1, 1.0)), lie.exp(w1), atol=1e-12)
+    # Off the identity it is not the vectors' average.
+    if scale >= 1.0:
+        assert not np.allclose(lie.geodesic_blend(w0, w1, 0.5), 0.5 * (w0 + w1), atol=1e-3)

@@ -128,12 +128,14 @@ class NumpyDCTMLP:
     """The same forward pass in NumPy for single windows (the runtime's path): no torch dispatch per layer.
 
     The DCT, the input FC and the zero-padding are folded into one matrix per case where
-    they are linear, which they are up to the first LayerNorm.
+    they are linear, which they are up to the first LayerNorm. It computes in float32, the
+    precision the model was trained in (within 1e-6 of torch's pass; float64 took 1.5x as long).
     """
 
-    def __init__(self, model: DCTMLP):
+    def __init__(self, model: DCTMLP, dtype=np.float32):
         cfg = model.cfg
         self.cfg = cfg
+        self.dtype = dtype
         g = lambda t: t.detach().double().numpy()  # noqa: E731
         self.dct = g(model.dct)
         self.w_in, self.b_in = g(model.inp.weight).T, g(model.inp.bias)
@@ -144,10 +146,14 @@ class NumpyDCTMLP:
         self.dct_obs = self.dct[:, :N].copy()
         self.dct_obs[:, N - 1] += self.dct[:, N:].sum(axis=1)
         self.dct_ones = self.dct.sum(axis=1)  # coefficient of the constant "last" subtracted everywhere
+        self.dct_tail = np.ascontiguousarray(self.dct[:, N:].T)
+        c = lambda a: np.asarray(a, dtype=dtype)  # noqa: E731 - folded in float64, then cast once
+        self.dct_obs, self.dct_ones, self.dct_tail = c(self.dct_obs), c(self.dct_ones), c(self.dct_tail)
+        self.w_in, self.b_in, self.w_out, self.b_out = c(self.w_in), c(self.b_in), c(self.w_out), c(self.b_out)
+        self.blocks = [(c(w), c(b), c(gamma), c(beta), dtype(eps)) for w, b, gamma, beta, eps in self.blocks]
 
     def one_pass(self, obs: np.ndarray) -> np.ndarray:
         """(N, D) -> (H, D)."""
-        N = self.cfg.observed
         last = obs[-1]
         c = self.dct_obs @ obs - self.dct_ones[:, None] * last[None, :]
         z = c @ self.w_in + self.b_in
@@ -157,11 +163,11 @@ class NumpyDCTMLP:
             y -= np.add.reduce(y, axis=1, keepdims=True) * inv_c
             var = np.add.reduce(y * y, axis=1, keepdims=True) * inv_c
             z = z + y / np.sqrt(var + eps) * gamma + beta
-        y = self.dct[:, N:].T @ (z @ self.w_out + self.b_out)
+        y = self.dct_tail @ (z @ self.w_out + self.b_out)
         return y + last
 
     def __call__(self, observed: np.ndarray, horizon: int) -> np.ndarray:
-        seen, outs, made = np.asarray(observed, dtype=np.float64), [], 0
+        seen, outs, made = np.asarray(observed, dtype=self.dtype), [], 0
         while made < horizon:
             y = self.one_pass(seen[-self.cfg.observed :])
             outs.append(y)

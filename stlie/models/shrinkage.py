@@ -60,10 +60,9 @@ def jitter_amplitude(windows: np.ndarray) -> np.ndarray:
 def blend_toward(last: np.ndarray, pred: np.ndarray, s: np.ndarray) -> np.ndarray:
     """last (..., 1, D), pred (..., H, D), s broadcastable to (..., H) -> (..., H, D) on SO(3) per triplet."""
     shape = pred.shape
-    r0 = lie.exp(np.asarray(last, dtype=float).reshape(last.shape[:-1] + (-1, 3)))  # once per window; broadcast over H
-    step = lie.log(np.swapaxes(r0, -1, -2) @ lie.exp(pred.reshape(shape[:-1] + (-1, 3))))
+    w0 = np.asarray(last, dtype=float).reshape(last.shape[:-1] + (-1, 3))  # broadcast over H
     s = np.broadcast_to(np.asarray(s, dtype=float), shape[:-1])
-    return lie.log(r0 @ lie.exp(s[..., None, None] * step)).reshape(shape)
+    return lie.geodesic_blend(w0, np.asarray(pred, dtype=float).reshape(shape[:-1] + (-1, 3)), s[..., None]).reshape(shape)
 
 
 @dataclass

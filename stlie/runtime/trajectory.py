@@ -26,9 +26,7 @@ def geodesic_blend(f0: np.ndarray, f1: np.ndarray, a: float) -> np.ndarray:
         return f0
     if a >= 1.0:
         return f1
-    r0 = lie.exp(f0.reshape(-1, 3))
-    step = lie.log(np.swapaxes(r0, -1, -2) @ lie.exp(f1.reshape(-1, 3)))
-    return lie.log(r0 @ lie.exp(a * step)).reshape(f0.shape)
+    return lie.geodesic_blend(f0.reshape(-1, 3), f1.reshape(-1, 3), a).reshape(f0.shape)
 
 
 @dataclass(frozen=True)
