@@ -280,12 +280,12 @@ def project_to_so3(m: Array) -> Array:
 
 
 def _rotvec_to_quaternion(w: np.ndarray) -> np.ndarray:
-    """(..., 3) axis-angle -> (..., 4) unit quaternion (w, x, y, z); sin(t/2)/t by its series near 0."""
-    t2 = np.einsum("...i,...i->...", w, w)
-    small = t2 < 1e-6
-    t = np.sqrt(np.where(small, 1.0, t2))
-    half = np.where(small, 0.5 - t2 / 48.0, np.sin(0.5 * t) / t)
-    return np.concatenate([np.where(small, 1.0 - t2 / 8.0, np.cos(0.5 * t))[..., None], half[..., None] * w], axis=-1)
+    """(..., 3) axis-angle -> (..., 4) unit quaternion (w, x, y, z); sinc keeps sin(t/2)/t exact at t = 0."""
+    t = np.sqrt(np.einsum("...i,...i->...", w, w))
+    out = np.empty(w.shape[:-1] + (4,))
+    out[..., 0] = np.cos(0.5 * t)
+    out[..., 1:] = (0.5 * np.sinc(t / (2.0 * np.pi)))[..., None] * w
+    return out
 
 
 def _quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -296,15 +296,13 @@ def _quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _quaternion_to_rotvec(q: np.ndarray) -> np.ndarray:
-    """(..., 4) unit quaternion -> (..., 3) axis-angle with angle <= pi (the sign of q does not matter)."""
-    q = np.where(q[..., :1] < 0.0, -q, q)
-    v = q[..., 1:]
-    n2 = np.einsum("...i,...i->...", v, v)
-    small = n2 < 1e-12
-    n = np.sqrt(np.where(small, 1.0, n2))
-    w = np.where(small, 1.0, q[..., 0])
-    scale = np.where(small, 2.0 / w * (1.0 - n2 / (3.0 * w * w)), 2.0 * np.arctan2(n, q[..., 0]) / n)
-    return scale[..., None] * v
+    """(..., 4) unit quaternion -> (..., 3) axis-angle with angle <= pi (the sign of q does not matter).
+
+    atan2 is exact for tiny |v| (atan2(n, w) / n -> 1 / w), so no series branch is needed.
+    """
+    w, v = np.abs(q[..., 0]), q[..., 1:] * np.where(q[..., :1] < 0.0, -1.0, 1.0)
+    n = np.sqrt(np.einsum("...i,...i->...", v, v))
+    return (2.0 * np.arctan2(n, w) / np.maximum(n, 1e-300))[..., None] * v
 
 
 def geodesic_blend(w0: np.ndarray, w1: np.ndarray, s) -> np.ndarray:

@@ -158,11 +158,18 @@ class NumpyDCTMLP:
         c = self.dct_obs @ obs - self.dct_ones[:, None] * last[None, :]
         z = c @ self.w_in + self.b_in
         inv_c = 1.0 / z.shape[1]
-        for w, b, gamma, beta, eps in self.blocks:  # LayerNorm by bare sums: ndarray.mean's wrapper costs as much as the sum
-            y = w @ z + b
-            y -= np.add.reduce(y, axis=1, keepdims=True) * inv_c
-            var = np.add.reduce(y * y, axis=1, keepdims=True) * inv_c
-            z = z + y / np.sqrt(var + eps) * gamma + beta
+        red = np.add.reduce  # LayerNorm by bare sums (ndarray.mean's wrapper costs as much as the sum), in place
+        for w, b, gamma, beta, eps in self.blocks:
+            y = w @ z
+            y += b
+            y -= red(y, axis=1, keepdims=True) * inv_c
+            s = red(y * y, axis=1, keepdims=True)
+            s *= inv_c
+            s += eps
+            y /= np.sqrt(s, out=s)
+            y *= gamma
+            y += beta
+            z += y  # z is this pass's own array (from the input FC)
         y = self.dct_tail @ (z @ self.w_out + self.b_out)
         return y + last
 
