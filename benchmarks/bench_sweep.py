@@ -16,6 +16,25 @@ import time
 from pathlib import Path
 
 
+def reference_work_s(repeats: int = 3) -> float:
+    """Seconds for a fixed mix of small NumPy operations and Python calls, the sweep's kind of work (best of ``repeats``).
+
+    The build machine's speed drifts by 2x within minutes; this row, timed before and after the
+    sweep, says which kind of hour a wall time came from: compare it between runs.
+    """
+    import numpy as np
+
+    a, b = np.random.default_rng(0).normal(size=(2, 6))
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(20_000):
+            c = np.minimum(np.maximum(a - b, -1.0), 1.0)
+            _ = float(np.add.reduce(c * c)) + max(1.0, 2.0)
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robot", default="ur5e")
@@ -31,9 +50,11 @@ def main() -> int:
 
     spec = SweepSpec(latencies_ms=parse_latencies(args.latencies), methods=args.methods.split(","), robot=args.robot,
                      duration_s=args.duration, workers=args.workers, checkpoint=args.checkpoint)
+    ref_before = reference_work_s()
     t0 = time.perf_counter()
     results = run_sweep(spec, progress=sys.stderr.isatty())
     wall = time.perf_counter() - t0
+    ref_after = reference_work_s()
     if args.report:
         from stlie.evaluation.sweep_report import write_report
 
@@ -42,7 +63,7 @@ def main() -> int:
     row = {"robot": args.robot, "control_rate_hz": results["control_rate_hz"], "motion_s": args.duration, "latencies": len(spec.latencies_ms),
            "methods_asked": len(spec.methods), "pipelines_per_run": pipelines, "workers": args.workers, "wall_s": round(wall, 1),
            "target_s": 120.0, "simulated_arm_s_per_wall_s": round(args.duration * len(spec.latencies_ms) * pipelines / wall, 1),
-           "machine": machine()}
+           "reference_work_s": round((ref_before + ref_after) / 2, 3), "machine": machine()}
     print("| " + " | ".join(row) + " |")
     print("|" + "---|" * len(row))
     print("| " + " | ".join(str(v) for v in row.values()) + " |")
