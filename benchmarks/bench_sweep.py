@@ -11,26 +11,36 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
 
 
 def reference_work_s(repeats: int = 3) -> float:
-    """Seconds for a fixed mix of small NumPy operations and Python calls, the sweep's kind of work (best of ``repeats``).
+    """Seconds for fixed work of the sweep's kinds, none of it this project's code (best of ``repeats``):
+    small NumPy operations and Python calls, and 10,000 physics steps of the UR5e model.
 
     The build machine's speed drifts by 2x within minutes; this row, timed before and after the
     sweep, says which kind of hour a wall time came from: compare it between runs.
     """
+    import mujoco
     import numpy as np
 
+    from robots.description import load_model
+
+    model = load_model("ur5e")
+    data = mujoco.MjData(model)
     a, b = np.random.default_rng(0).normal(size=(2, 6))
     best = float("inf")
     for _ in range(repeats):
+        mujoco.mj_resetData(model, data)
         t = time.perf_counter()
-        for _ in range(20_000):
+        for i in range(10_000):
             c = np.minimum(np.maximum(a - b, -1.0), 1.0)
             _ = float(np.add.reduce(c * c)) + max(1.0, 2.0)
+            data.ctrl[:] = 0.3 * math.sin(i * 1e-3)
+            mujoco.mj_step(model, data)
         best = min(best, time.perf_counter() - t)
     return best
 
