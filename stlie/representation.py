@@ -105,13 +105,29 @@ def positions_to_lie(
             f_ref = np.stack([frames[r] for r in refs], axis=-3)
             d_ref = np.einsum("...ji,...j->...i", f_ref, d)
         w = lie.min_rotation(np.broadcast_to(_X, d_ref.shape), d_ref)
-        r = lie.exp(w)
+        r = _turn_x_to(d_ref) if np.all(d_ref[..., 0] > -0.9) else lie.exp(w)
         f = r if f_ref is None else f_ref @ r
         for k, j in enumerate(joints):
             frames[j] = f[..., k, :, :]
         omegas[..., slots, :] = w
         lengths[..., slots] = length
     return omegas, lengths, frame
+
+
+def _turn_x_to(d: np.ndarray) -> np.ndarray:
+    """exp(min_rotation(x, d)) for unit d (..., 3) in closed form: I + K + K^2 / (1 + d_x), K = hat(x cross d).
+
+    Rodrigues' formula with sin and cos read off d itself (no trigonometry); 1 + d_x must stay
+    away from 0, so callers keep d off -x (there ``lie.exp`` of the vector is used instead).
+    """
+    c, y, z = d[..., 0], d[..., 1], d[..., 2]
+    k = 1.0 / (1.0 + c)
+    r = np.empty(d.shape + (3,))
+    r[..., :, 0] = d
+    r[..., 0, 1], r[..., 0, 2] = -y, -z
+    r[..., 1, 1], r[..., 2, 2] = 1.0 - y * y * k, 1.0 - z * z * k
+    r[..., 1, 2] = r[..., 2, 1] = -y * z * k
+    return r
 
 
 _LEVEL_CACHE: dict[tuple, list] = {}

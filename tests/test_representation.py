@@ -138,3 +138,30 @@ def test_round_trip_on_real_assembly_keypoints(data_root):
     arm = arm_keypoints_with_root(kp)
     w, lengths, frame = positions_to_lie(ARM, arm)
     assert np.abs(lie_to_positions(ARM, w, lengths, frame) - arm).max() < 1e-6
+
+
+def test_closed_form_bone_frame_is_exp_of_the_minimal_rotation():
+    from stlie.representation import _turn_x_to
+
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(2000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d = d[d[:, 0] > -0.9]
+    want = lie.exp(lie.min_rotation(np.broadcast_to(np.array([1.0, 0.0, 0.0]), d.shape), d))
+    got = _turn_x_to(d)
+    assert np.abs(got - want).max() < 1e-12
+    assert np.allclose(got[:, :, 0], d)  # it turns x onto d
+    assert np.allclose(got @ np.swapaxes(got, -1, -2), np.eye(3), atol=1e-12)
+
+
+def test_bones_near_minus_x_round_trip_through_the_general_path():
+    """A forearm folded back onto its upper arm (d_x near -1 in the reference frame) takes lie.exp, not the closed form."""
+    rng = np.random.default_rng(4)
+    w = rng.normal(size=(40, len(ARM.bone_joints), 3)) * 0.5
+    elbow = ARM.bone_joints.index(ARM.joint_names.index("left_elbow"))  # the upper arm's slot
+    w[:20, elbow] = [0.0, 0.0, np.pi]  # the upper arm turned all the way back along the shoulder bone
+    pos = lie_to_positions(ARM, w)
+    w2, lengths, frame = positions_to_lie(ARM, pos)
+    assert np.abs(lie_to_positions(ARM, w2, lengths, frame) - pos).max() < 1e-9
+    w3, _, _ = positions_to_lie(ARM, pos[20:])  # no bone near -x: the closed form, the same vectors
+    assert np.abs(w3 - w2[20:]).max() < 1e-9
