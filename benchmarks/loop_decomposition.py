@@ -31,6 +31,7 @@ import numpy as np
 
 def decompose(source: str | None, latency_s: float, methods: list[str], robot: str, duration_s: float, jitter_s: float,
               seed: int) -> list[dict]:
+    from robots.safety import SafetyState
     from stlie.runtime.session import RunOptions
     from stlie.runtime.simulated import SimulatedSession
 
@@ -58,7 +59,7 @@ def decompose(source: str | None, latency_s: float, methods: list[str], robot: s
         target = data[:, [col[f"{m}_target{j}"] for j in range(n)]]
         q = data[:, [col[f"{m}_q{j}"] for j in range(n)]]
         t_sample = data[:, col[f"{m}_sample_t"]]
-        tracking = np.array([r[col[f"{m}_state"]] == "tracking" for r in body])
+        tracking = np.array([r[col[f"{m}_state"]] == SafetyState.TRACKING.value for r in body])
         keep = np.flatnonzero((t >= start) & tracking & np.isfinite(target).all(axis=1) & np.isfinite(t_sample))
         ee_t = np.array([fk(x) for x in target[keep]])
         ee_q = np.array([fk(x) for x in q[keep]])

@@ -155,7 +155,7 @@ def test_closed_form_bone_frame_is_exp_of_the_minimal_rotation():
 
 
 def test_bones_near_minus_x_round_trip_through_the_general_path():
-    """A forearm folded back onto its upper arm (d_x near -1 in the reference frame) takes lie.exp, not the closed form."""
+    """An upper arm turned back along its shoulder bone (d_x = -1 in the reference frame) takes lie.exp, not the closed form."""
     rng = np.random.default_rng(4)
     w = rng.normal(size=(40, len(ARM.bone_joints), 3)) * 0.5
     elbow = ARM.bone_joints.index(ARM.joint_names.index("left_elbow"))  # the upper arm's slot
