@@ -273,7 +273,11 @@ def _assert_tracks_again(run: Run, p: Phase) -> None:
     median gap over the steady second is within the run's own 99th percentile (fast reaches included)."""
     assert p.recovered is not None, f"{p.name}: the arm did not track again"
     after = _tracking_errors(run, p.recovered - STEADY_S, p.recovered)
-    assert len(after) > 0.5 * STEADY_S * run.session.rate, (p.name, len(after))
+    # every tick of the steady second tracked, and there were enough of them for a median; counted against
+    # the ticks the loop really made in that second (a loaded host ticks below the nominal rate)
+    ticked = int(np.count_nonzero(run.window(p.recovered - STEADY_S, p.recovered)))
+    assert ticked >= 0.1 * STEADY_S * run.session.rate, (p.name, ticked)
+    assert len(after) >= ticked - 2, (p.name, len(after), ticked)
     assert np.median(after) <= np.percentile(_tracking_errors(run), 99), (p.name, np.median(after))
 
 
