@@ -67,6 +67,38 @@ def test_resume_continues_exactly(tmp_path):
         assert torch.allclose(a, b, atol=1e-6), n
 
 
+def test_weight_averaging_exports_the_average_and_resumes_exactly(tmp_path):
+    motion = _synthetic_motion()
+    decay = 0.9
+    tr = Trainer(_tiny(tmp_path / "a", ema_decay=decay), tmp_path, motion=motion, progress=False)
+    avg: dict = {}
+    for _ in range(5):  # the average, by its definition (it starts at the first step's weights), next to the trainer's
+        tr.train_step()
+        for n, p in tr.model.named_parameters():
+            avg[n] = decay * avg[n] + (1 - decay) * p.detach() if n in avg else p.detach().clone()
+    exported = dict(tr.exported.named_parameters())
+    raw = dict(tr.model.named_parameters())
+    for n in avg:
+        assert torch.allclose(exported[n], avg[n], atol=1e-6), n
+    assert any(not torch.allclose(exported[n], raw[n]) for n in avg)  # it is not the trained weights
+    tr._save(best=True)
+    from stlie.checkpoint import load_checkpoint
+
+    best = load_checkpoint(tmp_path / "a" / "best.pt")["model_state"]
+    assert all(torch.equal(best[n], avg_n) for n, avg_n in tr.exported.state_dict().items())
+    # killed and resumed: the raw weights and the average both carry on exactly
+    straight = Trainer(_tiny(tmp_path / "b", ema_decay=decay), tmp_path, motion=motion, progress=False)
+    straight.fit()
+    first = Trainer(_tiny(tmp_path / "c", ema_decay=decay), tmp_path, motion=motion, progress=False)
+    first.fit(max_steps=6)
+    resumed = Trainer(_tiny(tmp_path / "c", ema_decay=decay), tmp_path, motion=motion, progress=False)
+    assert resumed.step == 6
+    resumed.fit()
+    for model in ("model", "exported"):
+        for (n, a), b in zip(getattr(straight, model).state_dict().items(), getattr(resumed, model).state_dict().values()):
+            assert torch.allclose(a, b, atol=1e-6), (model, n)
+
+
 def test_resume_refuses_a_different_config(tmp_path):
     from stlie.errors import ConfigError
 
@@ -225,7 +257,7 @@ def test_h36m_paper_config_is_the_literal_paper():
 
 
 @pytest.mark.parametrize("bad", [{"grad_clip": -5}, {"val_every": 0}, {"input_dropout": 7.0}, {"max_horizon": 4, "horizon": 10},
-                                 {"threads": -2}, {"model": {"window": 0}}, {"model": {"dropout": 3.0}}])
+                                 {"threads": -2}, {"ema_decay": 1.5}, {"model": {"window": 0}}, {"model": {"dropout": 3.0}}])
 def test_out_of_range_training_settings_are_named_before_training(tmp_path, bad):
     import yaml
 

@@ -97,6 +97,10 @@ class TrainConfig:
     #: the validation windows and store it in the exported checkpoint.
     fit_shrinkage: bool = True
     weight_decay: float = 0.0
+    #: Polyak (exponential moving) average of the weights, this decay per step (0: off). With it,
+    #: validation, checkpoint selection and the exported model use the averaged weights; the
+    #: optimiser keeps training the raw ones.
+    ema_decay: float = 0.0
     seed: int = 0
     val_every: int = 250
     checkpoint_every: int = 250
@@ -128,10 +132,11 @@ class TrainConfig:
             ("short_history", self.short_history, 0.0 <= self.short_history <= 1.0),
             ("max_horizon", self.max_horizon, self.max_horizon >= self.horizon), ("model.window", self.model.window, self.model.window >= 2),
             ("model.dropout", self.model.dropout, 0.0 <= self.model.dropout < 1.0), ("lr", self.lr, self.lr > 0),
+            ("ema_decay", self.ema_decay, 0.0 <= self.ema_decay < 1.0),
         ) if not ok]
         if bad:
             raise ConfigError(f"out of range: {', '.join(bad)} (grad_clip, lr > 0; val_every, checkpoint_every >= 1; threads >= 0; "
-                              "input_dropout, short_history in [0, 1]; max_horizon >= horizon; model.window >= 2; model.dropout in [0, 1))")
+                              "input_dropout, short_history in [0, 1]; max_horizon >= horizon; model.window >= 2; model.dropout, ema_decay in [0, 1))")
         if self.time_scale < 1.0:
             raise ConfigError(f"time_scale is a factor >= 1 (windows are resampled at speeds 1/f..f), not {self.time_scale}")
         if self.loss not in ("bone_weighted", "l2"):

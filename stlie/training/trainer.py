@@ -232,6 +232,9 @@ class Trainer:
         self.val_batch = self.val_sampler.batch(np.random.default_rng(cfg.seed + 10_000), cfg.val_windows) if self.val_sampler else None
         self.horizon_w = self._horizon_weights()
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        # the weights' moving average (torch's AveragedModel): what is validated and exported when on
+        self.ema = (torch.optim.swa_utils.AveragedModel(self.model, multi_avg_fn=torch.optim.swa_utils.get_ema_multi_avg_fn(cfg.ema_decay))
+                    if cfg.ema_decay > 0 else None)
         self.step = 0
         self.best_val = math.inf
         self.history: list[dict] = []
@@ -292,7 +295,9 @@ class Trainer:
         if changed:
             raise ConfigError(f"{last} was written by a different config (differs in: {', '.join(changed)}); "
                               "use another out_dir or delete it to start over")
-        self.model.load_state_dict(state["model_state"])
+        self.model.load_state_dict(state.get("train_model_state", state["model_state"]))
+        if self.ema is not None and "ema_state" in state:
+            self.ema.load_state_dict(state["ema_state"])
         self.opt.load_state_dict(state["optimizer"])
         self.step, self.best_val, self.history = state["step"], state["best_val"], state["history"]
         self.init_step = state.get("init_step")
@@ -303,7 +308,7 @@ class Trainer:
     def model_payload(self) -> dict:
         return {
             "model_kind": getattr(self.model, "kind", "sthrn"),
-            "model_state": self.model.state_dict(),
+            "model_state": self.exported.state_dict(),
             "model_config": self.model_cfg.to_dict(),
             "format": self.motion.format.describe(),
             "norm": self.norm.to_dict(),
@@ -324,7 +329,10 @@ class Trainer:
         payload = self.model_payload()
         if best:
             save_checkpoint(self.out / "best.pt", payload)
-        save_checkpoint(self.out / "last.pt", {**payload, "optimizer": self.opt.state_dict(), "config": self.cfg.to_dict(), "history": self.history})
+        last = {**payload, "optimizer": self.opt.state_dict(), "config": self.cfg.to_dict(), "history": self.history}
+        if self.ema is not None:  # the raw weights the optimiser steps, and the average's own state, to resume both
+            last.update(train_model_state=self.model.state_dict(), ema_state=self.ema.state_dict())
+        save_checkpoint(self.out / "last.pt", last)
 
     def fit_shrinkage(self, checkpoint: str | os.PathLike | None = None) -> dict | None:
         """Fit the calibrated shrinkage toward holding on the validation windows into ``checkpoint`` (default: this run's best.pt)."""
@@ -332,6 +340,11 @@ class Trainer:
         if not path.is_file():
             return None
         return fit_shrinkage_into(path, self.motion.val, self.cfg.horizon, self.cfg.name, self.motion.val_sources)
+
+    @property
+    def exported(self) -> torch.nn.Module:
+        """The weights validated and exported: the moving average when ``ema_decay`` is on, else the trained ones."""
+        return self.ema.module if self.ema is not None else self.model
 
     # --- loop ---------------------------------------------------------------------------
     def _lr(self) -> float:
@@ -368,6 +381,8 @@ class Trainer:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.grad_clip)
         self.opt.step()
+        if self.ema is not None:
+            self.ema.update_parameters(self.model)
         self.step += 1
         return float(loss.detach())
 
@@ -375,9 +390,10 @@ class Trainer:
     def validate(self) -> float:
         if self.val_batch is None:
             return math.nan
-        self.model.eval()
+        model = self.exported
+        model.eval()
         frames = None if self.cfg.val_horizon is None else torch.ones(self.val_h)
-        losses = [float(self._loss(torch.from_numpy(self.val_batch[i : i + 64]), self.model, frame_weights=frames))
+        losses = [float(self._loss(torch.from_numpy(self.val_batch[i : i + 64]), model, frame_weights=frames))
                   for i in range(0, len(self.val_batch), 64)]
         return float(np.mean(losses))
 
