@@ -30,7 +30,7 @@ import numpy as np
 
 
 def decompose(source: str | None, latency_s: float, methods: list[str], robot: str, duration_s: float, jitter_s: float,
-              seed: int) -> list[dict]:
+              seed: int, checkpoint: str | None = None) -> list[dict]:
     from robots.safety import SafetyState
     from stlie.runtime.session import RunOptions
     from stlie.runtime.simulated import SimulatedSession
@@ -38,7 +38,8 @@ def decompose(source: str | None, latency_s: float, methods: list[str], robot: s
     with tempfile.TemporaryDirectory() as tmp:
         log = str(Path(tmp) / "ticks.csv")
         opts = RunOptions(robot=robot, method="none", latency=latency_s, jitter=jitter_s, loss=0.0, source=source,
-                          duration=duration_s, compare=False, progress=False, seed=seed, strict=False, log=log)
+                          duration=duration_s, compare=False, progress=False, seed=seed, strict=False, log=log,
+                          checkpoint=checkpoint)
         session = SimulatedSession(opts, methods=methods)
         summary = session.run()
         with open(log, newline="") as fh:
@@ -90,11 +91,12 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--jitter", type=float, default=0.01)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--checkpoint", help="checkpoint of the learned method (default: the bundled one)")
     ap.add_argument("--out", default="runs/bench/loop_decomposition.json")
     args = ap.parse_args()
     rows = []
     for source in args.source:
-        rows += decompose(source, args.latency, args.methods.split(","), args.robot, args.duration, args.jitter, args.seed)
+        rows += decompose(source, args.latency, args.methods.split(","), args.robot, args.duration, args.jitter, args.seed, args.checkpoint)
     keys = ["source", "latency_ms", "method", "ee_rms_mm", "target_rms_mm", "tracking_rms_mm", "target_speed_mps", "arm_speed_mps"]
     print("| " + " | ".join(keys) + " |")
     print("|" + "---|" * len(keys))

@@ -396,11 +396,18 @@ def readline_within(stream, seconds: float):
     return box[0] if box else ""
 
 
+def _ctrl_c_as_in_a_terminal() -> None:
+    """A child started from a background job (``pytest ... &``) inherits SIGINT ignored, and Python then installs
+    no KeyboardInterrupt handler: give it a terminal's default, which is what these tests press Ctrl-C against."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_command_line_relays_and_prints_stats_on_ctrl_c(sink):
     t0 = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "sim.link_emulator", "--listen", "0", "--forward",
                              f"127.0.0.1:{sink.getsockname()[1]}", "--delay", "0.01", "--loss", "0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(REPO)),
+                            preexec_fn=_ctrl_c_as_in_a_terminal)
     try:
         line = readline_within(proc.stdout, 60.0)
         startup = time.monotonic() - t0  # how slow this host is right now: the deadlines below scale with it

@@ -131,6 +131,21 @@ def test_shipped_configs_load():
         load_train_config(str(path))
 
 
+def test_shipped_training_configs_are_found_from_any_directory(tmp_path, monkeypatch):
+    from stlie.errors import ConfigError
+
+    monkeypatch.chdir(tmp_path)  # no configs/ here, as for a user of the installed package
+    want = load_train_config(str(ROOT / "configs/models/arm_dctmlp.yaml"))
+    for name in ("configs/models/arm_dctmlp.yaml", "models/arm_dctmlp.yaml", "arm_dctmlp.yaml", "arm_dctmlp"):
+        assert load_train_config(name) == want, name
+    (tmp_path / "arm_dctmlp.yaml").write_text("name: mine\nsteps: 7\n")  # a file of the user's own wins over the shipped one
+    assert load_train_config("arm_dctmlp.yaml").steps == 7
+    with pytest.raises(ConfigError, match=r"no training config 'arm_dctmpl'.*shipped: .*arm_dctmlp"):
+        load_train_config("arm_dctmpl")
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_train_config("configs/models/nope.yaml")
+
+
 @pytest.mark.data
 @pytest.mark.slow
 def test_ddp_two_processes_match_single_process(tmp_path, data_root):

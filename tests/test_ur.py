@@ -329,7 +329,9 @@ def test_ctrl_c_or_killed_process_still_stops_the_robot(emu, sig):
     t0 = time.monotonic()
     child = subprocess.Popen([sys.executable, "-c", _CHILD, emu.host], cwd=ROOT, stdout=subprocess.PIPE,
                              stderr=subprocess.DEVNULL, start_new_session=True,
-                             env={**os.environ, "PYTHONPATH": str(ROOT)})
+                             env={**os.environ, "PYTHONPATH": str(ROOT)},
+                             # a terminal's SIGINT, even when these tests run from a background job (which ignores it)
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         assert _readline_within(child.stdout, 60.0).strip() == b"streaming"
         # deadlines scale with how slow this host is right now: the child's start (imports, RTDE connect)

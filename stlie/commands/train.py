@@ -15,7 +15,7 @@ from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("config", help="training YAML (configs/models/*.yaml)")
+    p.add_argument("config", help="training YAML: a file, or a shipped config by name (arm_dctmlp, arm_sthrn, h36m_paper, ...)")
     p.add_argument("--data", help="recorded-motion folder (default: $STLIE_DATA or ../shared/data)")
     p.add_argument("--out-dir", help="override the config's out_dir")
     p.add_argument("--steps", type=int, help="override the number of training steps")

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
-from stlie.config import load_dataclass
+from stlie.config import CONFIG_DIR, load_dataclass
 from stlie.errors import ConfigError
 
 
@@ -149,5 +151,29 @@ class TrainConfig:
         return asdict(self)
 
 
-def load_train_config(path: str) -> TrainConfig:
-    return load_dataclass(TrainConfig, path)
+def resolve_train_config(path: str | os.PathLike) -> Path:
+    """A training config's file: ``path`` itself, else the shipped copy it names.
+
+    ``configs/models/arm_dctmlp.yaml``, ``models/arm_dctmlp.yaml`` and ``arm_dctmlp`` all find the
+    shipped config from any directory (an installed wheel has no ``configs/`` beside the user).
+    An unknown name lists the shipped ones.
+    """
+    p = Path(path)
+    if p.is_file() or p.is_absolute():
+        return p
+    parts = p.parts[1:] if p.parts and p.parts[0] == "configs" else p.parts
+    rel = Path(*parts) if parts else p
+    names = [rel, rel.with_name(rel.name + ".yaml")] if rel.suffix != ".yaml" else [rel]
+    for name in names:
+        for cand in (CONFIG_DIR / name, CONFIG_DIR / "models" / name):
+            if cand.is_file():
+                return cand
+    if len(p.parts) == 1:  # a bare name that is not shipped
+        shipped = ", ".join(sorted(q.stem for q in (CONFIG_DIR / "models").glob("*.yaml")))
+        raise ConfigError(f"no training config {str(path)!r}: not a file, and not a shipped config (shipped: {shipped})")
+    return p  # load_yaml names the missing file
+
+
+def load_train_config(path: str | os.PathLike) -> TrainConfig:
+    """A :class:`TrainConfig` from YAML: a file, or a shipped config by path or name (:func:`resolve_train_config`)."""
+    return load_dataclass(TrainConfig, resolve_train_config(path))
