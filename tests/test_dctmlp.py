@@ -121,6 +121,28 @@ def test_source_balanced_shrinkage_does_no_harm_on_the_smaller_source():
         shrinkage.fit(obs, pred, truth, groups=groups[:10])
 
 
+def test_shrinkage_holds_when_the_gain_is_within_its_margin_and_keeps_a_clear_one():
+    """One cell: forecasts a little better than holding (0.5% lower error) and forecasts that are the truth.
+    With the margin, the small gain goes to holding (factor 0) and the clear one is kept; with margin 0, the
+    fit takes every gain, however small (the plain argmin)."""
+    rng = np.random.default_rng(4)
+    v = rng.normal(scale=0.01, size=(120, 1, 18))
+    v[:, :, ::3] = 0.0
+    ramp = rng.normal(scale=0.3, size=(120, 1, 18)) + np.arange(33)[None, :, None] * v
+    obs, truth = ramp[:, :25], ramp[:, 25:]
+    last = np.broadcast_to(obs[:, -1:], truth.shape)
+    barely = last + 0.005 * (truth - last)  # 0.5% of the way: its error is 99.5% of holding's
+    for pred, kept in ((barely, False), (truth, True)):
+        with_margin = shrinkage.fit(obs, pred, truth, bins=1, amplitude_bins=1)
+        plain = shrinkage.fit(obs, pred, truth, bins=1, amplitude_bins=1, margin=0.0)
+        assert np.all(plain.factors == 1.0), plain.factors  # any gain at all: the whole forecast
+        assert np.all(with_margin.factors == (1.0 if kept else 0.0)), with_margin.factors
+        # balanced by source the objective is a mean square; the margin still reads on the RMS scale, so a
+        # perfect forecast keeps all of it (on the square's scale 0.9 would be "within 1%")
+        grouped = shrinkage.fit(obs, pred, truth, bins=1, amplitude_bins=1, groups=np.array(["a", "b"] * 60))
+        assert np.all(grouped.factors == (1.0 if kept else 0.0)), grouped.factors
+
+
 def _kp(frames: np.ndarray) -> np.ndarray:
     from stlie.features import arm_lie_to_torso_keypoints
 

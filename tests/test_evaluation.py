@@ -74,10 +74,13 @@ def test_eval_command_writes_tables(data_root, tmp_path):
     from stlie.cli import main
 
     out = tmp_path / "arm"
-    assert main(["eval", "--protocol", "arm", "--methods", "none,damped_velocity,dctmlp", "--no-raw", "--data", str(data_root),
-                 "--out", str(out)]) == 0
+    assert main(["eval", "--protocol", "arm", "--methods", "none,damped_velocity,dctmlp", "--no-raw", "--cross-fit",
+                 "--data", str(data_root), "--out", str(out)]) == 0
     res = json.loads(out.with_suffix(".json").read_text())["results"]
     assert set(res) >= {"cmu", "assembly"}
+    for source, methods in res.items():  # the cross-fitted row: on the same windows (checked below), its own factors
+        assert "dctmlp_crossfit" in methods, (source, list(methods))
+        assert methods["dctmlp_crossfit"]["wrist_rms_mm"] != methods["dctmlp"]["wrist_rms_mm"], source
     for source, methods in res.items():  # every method scored on the same windows, whatever window its model reads
         assert len({m["windows"] for m in methods.values()}) == 1, (source, {k: m["windows"] for k, m in methods.items()})
     none = res["cmu"]["none"]["wrist_rms_mm"]

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+STRIDE = 5  #: frames between the arm protocol's windows
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--protocol", choices=["h36m", "arm"], default="arm",
@@ -26,6 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "learned methods without one use their bundled model (arm protocol)")
     p.add_argument("--methods", default="none,constant_velocity,damped_velocity,sthrn,dctmlp", help="comma-separated methods (see teleop run --help)")
     p.add_argument("--no-raw", action="store_true", help="skip the learned models' rows without their shrinkage toward holding")
+    p.add_argument("--cross-fit", action="store_true",
+                   help="arm protocol: also score each learned model with its shrinkage refitted on the other half of the "
+                        "validation recordings (two folds by recording), never on the windows it is scored on")
     p.add_argument("--data", help="recorded-motion folder (default: $STLIE_DATA or ../shared/data)")
     p.add_argument("--config", default="configs/models/arm_sthrn.yaml", help="arm protocol: the training config whose validation split to use")
     p.add_argument("--out", help="write <out>.md and <out>.json")
@@ -96,12 +101,72 @@ def _arm(args, root) -> tuple[str, dict]:
     preds = _methods(args, "arm_lie")
     # every method on the same windows: as long as the longest-reading model needs (each reads its own tail of it)
     observed = max([25] + [p.min_window for p in preds if hasattr(p, "min_window")])
+    crossed = {}
+    if args.cross_fit:
+        from stlie.training.sequences import validation_takes
+
+        takes = validation_takes(root, cfg.data, 51)
+        crossed = {p.name: cross_fitted(p, takes, cfg.data.rate_hz, observed)
+                   for p in preds if getattr(p, "shrinkage", None) is not None}
     for source, seqs in sources.items():
         for p in preds:
-            r = arm.evaluate(p, seqs, cfg.data.rate_hz, observed=observed, stride=5)
+            r = arm.evaluate(p, seqs, cfg.data.rate_hz, observed=observed, stride=STRIDE)
             rows.append([source, p.name] + r.wrist_rms_mm)
             js["results"].setdefault(source, {})[p.name] = {"wrist_rms_mm": r.wrist_rms_mm, "wrist_mean_mm": r.wrist_mm, "windows": r.windows}
+            if p.name in crossed and source in crossed[p.name]:
+                rms, n = crossed[p.name][source]
+                rows.append([source, f"{p.name}_crossfit"] + rms)
+                js["results"][source][f"{p.name}_crossfit"] = {"wrist_rms_mm": rms, "windows": n}
     return "### Wrist position RMS error (mm) on the held-out arm sequences\n\n" + markdown_table(header, rows), js
+
+
+def cross_fitted(p, takes: dict, rate_hz: float, observed: int) -> dict[str, tuple[list[float], int]]:
+    """Wrist RMS (mm) per horizon and windows, per source, of learned predictor ``p`` with its shrinkage refitted
+    on the other fold of recordings: source -> (rms per horizon, windows).
+
+    Each source's recordings are dealt into two folds, longest first and alternating (so two long
+    takes do not share a fold); each fold is scored with factors fitted on the other, and the two
+    are pooled. The same windows as the other rows (a source's every recording is in one fold).
+    A source with one recording (the generated validation minute) is cut into halves instead, each
+    half holding half of its scored windows (the halves share the frames of one window length
+    around the cut, the one place a fold sees frames of the other's windows).
+    """
+    from stlie.evaluation import arm
+    from stlie.training.trainer import fit_shrinkage_for
+
+    length = observed + max(max(1, int(round(h / 1000.0 * rate_hz))) for h in arm.HORIZONS_MS)  # arm.evaluate's windows
+    folds: tuple[list, list] = ([], [])
+    for source, items in takes.items():
+        if len(items) == 1:
+            halves: tuple[list, list] = ([], [])
+            for x in items[0][1]:
+                n = (len(x) - length) // STRIDE + 1  # windows scored from x
+                mid = STRIDE * (n // 2)  # the first window of the second half starts here
+                if n < 2:
+                    halves[0].append(x)
+                else:
+                    halves[0].append(x[: mid + length - 1])
+                    halves[1].append(x[mid:])
+            items = [("first half", halves[0]), ("second half", halves[1])]
+        for k, (_, pieces) in enumerate(sorted(items, key=lambda item: -sum(len(x) for x in item[1]))):
+            folds[k % 2].append((source, pieces))
+    pooled: dict[str, list] = {}
+    for f in (0, 1):
+        other = folds[1 - f]
+        got = fit_shrinkage_for(p.without_shrinkage(), [x for _, pieces in other for x in pieces], p.trained_horizon,
+                                [s for s, pieces in other for _ in pieces])
+        q = p.without_shrinkage()
+        q.shrinkage, q.name = (got[0] if got is not None else None), f"{p.name}_crossfit"
+        for source in takes:
+            seqs = [x for s, pieces in folds[f] if s == source for x in pieces]
+            try:
+                r = arm.evaluate(q, seqs, rate_hz, observed=observed, stride=STRIDE)
+            except ValueError:  # no window long enough in this fold
+                continue
+            acc = pooled.setdefault(source, [np.zeros(len(r.wrist_rms_mm)), 0])
+            acc[0] += np.square(r.wrist_rms_mm) * r.windows
+            acc[1] += r.windows
+    return {s: (np.sqrt(sq / n).tolist(), int(n)) for s, (sq, n) in pooled.items()}
 
 
 def _provenance(checkpoint: str) -> tuple[str, dict]:

@@ -117,8 +117,16 @@ def _quantile_edges(x: np.ndarray, bins: int) -> np.ndarray:
     return np.quantile(x, np.linspace(0, 1, bins + 1)[1:-1]) if bins > 1 else np.zeros(0)
 
 
+#: Prefer holding by this much: a cell's factor is the smallest one whose error (RMS scale) is within
+#: MARGIN x holding's of the best. Without it (0), factors fitted on one half of the validation recordings
+#: and scored on the other put CMU forecasts 0.2-1.4% above holding at 640-1000 ms and the assembly
+#: keypoints 2.1% above at 80 ms; with 0.01, 0.9-3.0% below and 1.3% above (``teleop eval --cross-fit``).
+MARGIN = 0.01
+
+
 def fit(windows: np.ndarray, pred: np.ndarray, truth: np.ndarray, bins: int = 6, amplitude_bins: int = 3,
-        min_windows: int = 50, relative: bool = True, floor_m: float = 0.02, groups: np.ndarray | None = None) -> Shrinkage:
+        min_windows: int = 50, relative: bool = True, floor_m: float = 0.02, groups: np.ndarray | None = None,
+        margin: float = MARGIN) -> Shrinkage:
     """Fit factors on held-out raw windows (W, T, D), their forecasts (W, H, D) and the truth (W, H, D).
 
     Cells are quantile bins of the roughness, each split by quantiles of the jitter amplitude
@@ -134,6 +142,11 @@ def fit(windows: np.ndarray, pred: np.ndarray, truth: np.ndarray, bins: int = 6,
     what the evaluation reports (RMS per source against holding), so a cell cannot buy a
     small mean relative gain with a larger RMS on a source, and the many windows of one
     source cannot outvote another's harm.
+
+    Ties go to holding: the factor chosen is the smallest grid value whose error is within
+    ``margin`` times holding's of the lowest, on the RMS scale (the square root of the source-balanced
+    objective). A gain smaller than that is within what one set of recordings says and another does
+    not, and holding is the move that does no harm.
     """
     bins = max(1, min(bins, len(windows) // min_windows))
     amplitude_bins = max(1, min(amplitude_bins, len(windows) // (bins * min_windows)))
@@ -157,7 +170,15 @@ def fit(windows: np.ndarray, pred: np.ndarray, truth: np.ndarray, bins: int = 6,
         errs = sq  # a cell's mean below is this sum over its windows, divided by the cell's size (same argmin)
     elif relative:
         errs = errs / np.maximum(errs[0], floor_m)  # GRID[0] = 0: holding
-    best = lambda sel: GRID[np.argmin(errs[:, sel].mean(axis=1), axis=0)]  # noqa: E731
+    rms_scale = groups is not None  # that objective is a mean square; the others are mean distances already
+
+    def best(sel: np.ndarray) -> np.ndarray:
+        obj = errs[:, sel].mean(axis=1)  # (G, H): the objective of each grid factor per frame
+        if rms_scale:
+            obj = np.sqrt(obj)
+        near = obj <= obj.min(axis=0) + margin * obj[0]  # GRID[0] = 0 is holding
+        return GRID[np.argmax(near, axis=0)]  # the first (smallest) factor that is near the best
+
     for b in range(bins):
         row = best(rb == b) if (rb == b).any() else np.ones(pred.shape[1])
         for a in range(amplitude_bins):

@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -148,15 +149,37 @@ def build_arm(root: Path, cfg: DataConfig, min_frames: int) -> MotionSet:
     return MotionSet(ARM_LIE, train_f, val_f, desc, train_src, val_src)
 
 
-def validation_by_source(root: Path, cfg: DataConfig, min_frames: int) -> dict[str, list[np.ndarray]]:
-    """The arm validation split per source (cmu, assembly, generated), cleaned as in training."""
+def _validation_parts(root: Path, cfg: DataConfig) -> dict[str, list[tuple[str, np.ndarray]]]:
     parts = {"cmu": _cmu_arm(root, cfg)[1]}
     if cfg.assembly:
         parts["assembly"] = _assembly_arm(root, cfg)[1]
     if cfg.generated_minutes > 0:
         parts["generated"] = _generated_arm(cfg)[1]
-    return {name: [p for _, kp in items for p in split_at_jumps(keypoints_to_arm_lie(kp)[0]) if len(p) >= min_frames]
-            for name, items in parts.items()}
+    return parts
+
+
+def _pieces(kp: np.ndarray, min_frames: int) -> list[np.ndarray]:
+    return [p for p in split_at_jumps(keypoints_to_arm_lie(kp)[0]) if len(p) >= min_frames]
+
+
+def validation_by_source(root: Path, cfg: DataConfig, min_frames: int) -> dict[str, list[np.ndarray]]:
+    """The arm validation split per source (cmu, assembly, generated), cleaned as in training."""
+    return {name: [p for _, kp in items for p in _pieces(kp, min_frames)] for name, items in _validation_parts(root, cfg).items()}
+
+
+def validation_takes(root: Path, cfg: DataConfig, min_frames: int) -> dict[str, list[tuple[str, list[np.ndarray]]]]:
+    """The validation split grouped by recording, to hold takes out from each other: source -> [(take, pieces)].
+
+    A CMU take or an assembly recording (all its segments) is one take (``teleop eval --cross-fit``).
+    """
+    out: dict[str, list[tuple[str, list[np.ndarray]]]] = {}
+    for source, items in _validation_parts(root, cfg).items():
+        takes: dict[str, list[np.ndarray]] = {}
+        for name, kp in items:
+            take = re.sub(r"s\d+\.\d+$", "", name)  # assembly/T4H1t1s0.2 -> assembly/T4H1t1: a recording's segments together
+            takes.setdefault(take, []).extend(_pieces(kp, min_frames))
+        out[source] = [(t, pieces) for t, pieces in takes.items() if pieces]
+    return out
 
 
 def build_h36m(root: Path, cfg: DataConfig, min_frames: int) -> MotionSet:

@@ -158,27 +158,36 @@ def fit_shrinkage_into(path: str | os.PathLike, val: list[np.ndarray], horizon: 
 
     With ``sources`` (one label per sequence) every source counts equally in the fit, each
     by its squared error relative to its own holding error (see ``shrinkage.fit``)."""
-    from stlie.evaluation.arm import windows_from
-    from stlie.models import shrinkage
     from stlie.models.predictor import load_learned
 
-    p = load_learned(str(path), shrink=False)
-    length = p.min_window + horizon
+    got = fit_shrinkage_for(load_learned(str(path), shrink=False), val, horizon, sources)
+    if got is None:
+        return None
+    fitted, windows = got
+    ck = load_checkpoint(str(path))
+    ck["shrinkage"] = fitted.to_dict()
+    save_checkpoint(path, ck)
+    print(f"{name}: shrinkage toward holding fitted on {windows} validation windows into {path}; factors at frames 1/5/10/25 per cell "
+          + "; ".join("/".join(f"{f[min(k, len(f) - 1)]:.2f}" for k in (0, 4, 9, 24)) for f in fitted.factors))
+    return fitted.to_dict()
+
+
+def fit_shrinkage_for(raw, val: list[np.ndarray], horizon: int, sources: list[str] | None = None):
+    """(:class:`~stlie.models.shrinkage.Shrinkage`, windows fitted on) for the unshrunk predictor ``raw`` on raw
+    sequences ``val`` (every window of ``raw.min_window + horizon`` frames, stride 3), or None if none is that long."""
+    from stlie.evaluation.arm import windows_from
+    from stlie.models import shrinkage
+
+    length = raw.min_window + horizon
     keep = [k for k, s in enumerate(val) if len(s) >= length]
     if not keep:
         return None
     per_seq = [windows_from([val[k]], length, 3) for k in keep]
     wins = np.concatenate(per_seq)
     groups = np.concatenate([[sources[k]] * len(w) for k, w in zip(keep, per_seq)]) if sources is not None else None
-    obs, truth = wins[:, : p.min_window], wins[:, p.min_window :]
-    pred = np.concatenate([p.predict_batch(obs[i : i + 256], horizon) for i in range(0, len(obs), 256)])
-    fitted = shrinkage.fit(obs, pred, truth, groups=groups)
-    ck = load_checkpoint(str(path))
-    ck["shrinkage"] = fitted.to_dict()
-    save_checkpoint(path, ck)
-    print(f"{name}: shrinkage toward holding fitted on {len(obs)} validation windows into {path}; factors at frames 1/5/10/25 per cell "
-          + "; ".join("/".join(f"{f[min(k, len(f) - 1)]:.2f}" for k in (0, 4, 9, 24)) for f in fitted.factors))
-    return fitted.to_dict()
+    obs, truth = wins[:, : raw.min_window], wins[:, raw.min_window :]
+    pred = np.concatenate([raw.predict_batch(obs[i : i + 256], horizon) for i in range(0, len(obs), 256)])
+    return shrinkage.fit(obs, pred, truth, groups=groups), len(obs)
 
 
 class PositionLoss:
