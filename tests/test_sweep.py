@@ -208,9 +208,13 @@ def test_forecast_only_sweep_writes_a_plot_and_errors_grow_with_latency(tmp_path
 
 def test_a_hardware_robot_config_is_swept_in_simulation_with_its_own_rate(tmp_path):
     out = tmp_path / "ur"
-    assert cli(["sweep", "--robot", "ur5e", "--latencies", "300", "--methods", "none", "--duration", "6", "--out", str(out)]) == 0
+    from stlie.commands.sweep import available_cores
+
+    assert cli(["sweep", "--robot", "ur5e", "--latencies", "300,600", "--methods", "none", "--duration", "6", "--out", str(out)]) == 0
     r = json.loads((out / "results.json").read_text())
     assert r["robot"] == "ur5e" and r["control_rate_hz"] == 500.0
+    # no --workers: one per core, never more than the lockstep groups there are (one per latency here at most)
+    assert r["workers"] == min(available_cores(), 2), r["workers"]
     e = r["methods"]["oracle"]
     assert e["efficiency"][0] > 0.8 and r["methods"]["none"]["ee_rms_mm"][0] > r["floor_ee_rms_mm"] + 10
 

@@ -17,6 +17,7 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 
@@ -29,7 +30,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loss", type=float, default=0.0, help="packet loss probability")
     p.add_argument("--seed", type=int, default=0, help="seed of the link's jitter and loss")
     p.add_argument("--duration", type=float, default=60.0, help="at most this many seconds of each recording")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (over sources and latencies)")
+    p.add_argument("--workers", type=int, help="parallel processes over sources and latencies (default: one per CPU core this "
+                                               "process may use, never more than there are lockstep groups to run)")
     p.add_argument("--checkpoint", help="checkpoint of the learned method of its kind (default: the bundled ones)")
     p.add_argument("--source-rate", type=float, default=30.0, help="frame rate of an assembly recording (not stated upstream)")
     p.add_argument("--video", action="store_true", help="also render an MP4 of the compensated, uncompensated and ideal arms side by side")
@@ -40,6 +42,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", help="--forecast-only: recorded-motion folder")
 
 
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity where the OS tells it, else the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # macOS, Windows
+        return max(1, os.cpu_count() or 1)
+
+
 def main(args: argparse.Namespace) -> int:
     from stlie.errors import ConfigError
     from stlie.evaluation.robot_sweep import SweepSpec, expand_sources, parse_latencies, run_sweep
@@ -48,6 +58,8 @@ def main(args: argparse.Namespace) -> int:
 
     latencies = parse_latencies(args.latencies)  # every bad argument fails here, before any work
     methods = parse_methods(args.methods, allow_truth=True)
+    if args.workers is None:
+        args.workers = available_cores()
     if args.workers < 1:
         raise ConfigError(f"--workers {args.workers}: need at least 1")
     if args.forecast_only:

@@ -258,6 +258,7 @@ def run_sweep(spec: SweepSpec, progress: bool = True) -> dict:
     tasks = [(k, spec, methods, i, s, group, lat_series if i == 0 else None)
              for k, (i, s, group) in enumerate((i, s, g) for i, s in enumerate(spec.sources)
                                                for g in latency_groups(spec.latencies_ms, per_source))]
+    workers = min(workers, len(tasks))  # a worker per lockstep group at most: more would only wait
     shown = [0.0] * len(tasks)
 
     def advance(k: int, points_done: float) -> None:
