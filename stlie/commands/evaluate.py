@@ -134,7 +134,7 @@ def cross_fitted(p, takes: dict, rate_hz: float, observed: int) -> dict[str, tup
     from stlie.evaluation import arm
     from stlie.training.trainer import fit_shrinkage_for
 
-    length = observed + max(max(1, int(round(h / 1000.0 * rate_hz))) for h in arm.HORIZONS_MS)  # arm.evaluate's windows
+    length = observed + max(arm.horizon_frames(rate_hz))  # the windows arm.evaluate scores
     folds: tuple[list, list] = ([], [])
     for source, items in takes.items():
         if len(items) == 1:
@@ -151,11 +151,12 @@ def cross_fitted(p, takes: dict, rate_hz: float, observed: int) -> dict[str, tup
         for k, (_, pieces) in enumerate(sorted(items, key=lambda item: -sum(len(x) for x in item[1]))):
             folds[k % 2].append((source, pieces))
     pooled: dict[str, list] = {}
+    raw = p.without_shrinkage()
     for f in (0, 1):
         other = folds[1 - f]
-        got = fit_shrinkage_for(p.without_shrinkage(), [x for _, pieces in other for x in pieces], p.trained_horizon,
+        got = fit_shrinkage_for(raw, [x for _, pieces in other for x in pieces], p.trained_horizon,
                                 [s for s, pieces in other for _ in pieces])
-        q = p.without_shrinkage()
+        q = p.without_shrinkage()  # its own copy, to carry this fold's factors
         q.shrinkage, q.name = (got[0] if got is not None else None), f"{p.name}_crossfit"
         for source in takes:
             seqs = [x for s, pieces in folds[f] if s == source for x in pieces]

@@ -34,8 +34,13 @@ def windows_from(seqs: list[np.ndarray], length: int, stride: int) -> np.ndarray
     return np.stack(out)
 
 
+def horizon_frames(rate_hz: float, horizons_ms=HORIZONS_MS) -> list[int]:
+    """Forecast frames scored for each horizon at ``rate_hz``; a window is ``observed + max(...)`` frames long."""
+    return [max(1, int(round(h / 1000.0 * rate_hz))) for h in horizons_ms]
+
+
 def evaluate(predictor, seqs: list[np.ndarray], rate_hz: float = 25.0, observed: int = 25, stride: int = 10, horizons_ms=HORIZONS_MS) -> ArmResult:
-    frames = [max(1, int(round(h / 1000.0 * rate_hz))) for h in horizons_ms]
+    frames = horizon_frames(rate_hz, horizons_ms)
     horizon = max(frames)
     wins = windows_from(seqs, observed + horizon, stride)
     obs, truth = wins[:, :observed], wins[:, observed:]
