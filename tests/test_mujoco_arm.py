@@ -156,6 +156,28 @@ def test_step_until_reaches_time() -> None:
     assert arm.step_until(0.005) == 0  # never backwards
 
 
+@pytest.mark.parametrize("bad", [np.nan, 1e12])
+@pytest.mark.parametrize("after_s", [0.0, 0.05])
+def test_diverged_simulation_stops_instead_of_resetting(bad: float, after_s: float, tmp_path, monkeypatch) -> None:
+    # MuJoCo resets an unstable simulation to the reference pose and carries on: the arm would
+    # jump to zero angles with no error. Both at the start and mid-run, it must raise instead.
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to MUJOCO_LOG.TXT in the working directory
+    arm = MujocoArm("ur5e")
+    arm.reset(np.array([0.3, -1.2, 1.0, -1.4, -1.57, 0.2]))
+    arm.step_until(after_s)
+    arm.data.qvel[1] = bad
+    with pytest.raises(RobotError, match="diverged"):
+        arm.step(2)
+
+
+def test_arms_of_one_name_share_a_model_but_not_their_state() -> None:
+    a, b = MujocoArm("ur5e"), MujocoArm("ur5e")
+    assert a.model is b.model
+    a.set_targets(np.full(6, 0.4))
+    a.step(50)
+    assert np.allclose(b.qpos, 0.0) and not np.allclose(a.qpos, 0.0)
+
+
 def test_bad_inputs_are_clear_errors(monkeypatch: pytest.MonkeyPatch) -> None:
     arm = MujocoArm("ur5e")
     with pytest.raises(RobotError, match="shape"):

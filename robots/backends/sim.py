@@ -9,6 +9,7 @@ instead advances exactly one control period per command: fast and deterministic.
 from __future__ import annotations
 
 import math
+import operator
 import time
 from typing import Callable, Sequence
 
@@ -21,6 +22,13 @@ from stlie.errors import ConfigError, RobotError, SafetyError
 
 #: Commands may exceed a limit by this much (rad) before they are refused: float round-off only.
 LIMIT_TOLERANCE = 1e-9
+
+
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """``idx`` as the equal slice where it is a contiguous ascending run, else unchanged."""
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
 
 
 class SimRobot(RobotBase):
@@ -62,9 +70,14 @@ class SimRobot(RobotBase):
             )
         self._idx = np.array([model_joints.index(j) for j in config.joint_names], dtype=int)
         self._qadr, self._dadr = self.arm.addresses(self._idx)
+        # Read through slices where the joints are contiguous (every shipped arm): a slice's copy is cheaper than a gather.
+        self._qat, self._dat = _as_slice(self._qadr), _as_slice(self._dadr)
         self._lower = np.asarray(config.lower_limits, dtype=float)
         self._upper = np.asarray(config.upper_limits, dtype=float)
         self._lower_ok, self._upper_ok = self._lower - LIMIT_TOLERANCE, self._upper + LIMIT_TOLERANCE
+        # As Python floats: six comparisons in Python beat three NumPy calls on a 6-vector, every tick of every arm.
+        self._lower_list, self._upper_list = self._lower_ok.tolist(), self._upper_ok.tolist()
+        self._n = len(config.joint_names)
         mlo, mhi = self.arm.lower_limits[self._idx], self.arm.upper_limits[self._idx]
         tol = 1e-5  # YAML rounding of pi and friends
         bad = [j for j, lo, hi, a, b in zip(config.joint_names, self._lower, self._upper, mlo, mhi) if lo < a - tol or hi > b + tol]
@@ -105,14 +118,23 @@ class SimRobot(RobotBase):
             self.arm.open_viewer()
 
     def read_state(self) -> JointState:
-        self._require_connected()
-        self._advance()
+        if not self._connected:
+            self._require_connected()
+        if self.realtime:
+            now = self._clock()
+            if now != self._advanced_to:  # as _advance, inline: this runs every tick of every arm
+                self._advanced_to = now
+                self.arm.step_until(now - self._t0)
+            stamp = now
+        else:
+            stamp = self._t0 + self.arm.time
         data = self.arm.data
-        return JointState(position=data.qpos[self._qadr], velocity=data.qvel[self._dadr], timestamp=self._stamp())
+        return JointState(position=data.qpos[self._qat].copy(), velocity=data.qvel[self._dat].copy(), timestamp=stamp)
 
     def command_positions(self, q: np.ndarray) -> np.ndarray:
         """Set joint targets (rad). Refuses non-finite or out-of-limit targets with :class:`SafetyError`."""
-        self._require_connected()
+        if not self._connected:
+            self._require_connected()
         q = self.check_command(q)
         if self.realtime:
             self._advance()  # the previous target acted until now
@@ -130,11 +152,12 @@ class SimRobot(RobotBase):
     def check_command(self, q: np.ndarray) -> np.ndarray:
         """The second line of defence: the safety layer must already have clamped ``q``."""
         q = np.asarray(q, dtype=float)
-        n = len(self.config.joint_names)
+        n = self._n
         if q.shape != (n,):
             raise SafetyError(f"robot '{self.config.name}': command must have shape ({n},), got {q.shape}")
-        if np.logical_and.reduce((q >= self._lower_ok) & (q <= self._upper_ok)):
-            return q  # the usual case in one pass (NaN fails both comparisons, so it is diagnosed below)
+        v = q.tolist()
+        if all(map(operator.le, self._lower_list, v)) and all(map(operator.le, v, self._upper_list)):
+            return q  # the usual case (NaN fails every comparison, so it is diagnosed below)
         if not np.isfinite(q).all():
             raise SafetyError(f"robot '{self.config.name}': refusing non-finite command {q}")
         over = np.flatnonzero((q < self._lower_ok) | (q > self._upper_ok))
@@ -153,11 +176,12 @@ class SimRobot(RobotBase):
     def _set(self, q: np.ndarray) -> None:
         if self.response_tau > 0:
             now = self.arm.time
-            if self._filtered is None:
-                self._filtered = self.arm.qpos[self._idx].copy()
+            f = self._filtered
+            if f is None:
+                f = self._filtered = self.arm.qpos[self._idx]
             a = 1.0 - math.exp(-max(now - self._filtered_t, self._period) / self.response_tau)
-            self._filtered = self._filtered + a * (q - self._filtered)
-            self._filtered_t, q = now, self._filtered
+            f += a * (q - f)  # in place: ``f`` is this filter's own array
+            self._filtered_t, q = now, f
         self.arm.set_targets_at(self._idx, q)
 
     def _advance(self) -> None:
@@ -166,10 +190,6 @@ class SimRobot(RobotBase):
             if now != self._advanced_to:  # a command right after a reading finds the physics already there
                 self._advanced_to = now
                 self.arm.step_until(now - self._t0)
-
-    def _stamp(self) -> float:
-        # Without real time the reading is stamped on the simulated clock, so stamps stay consistent with motion.
-        return self._clock() if self.realtime else self._t0 + self.arm.time
 
     def _require_connected(self) -> None:
         if not self._connected:

@@ -75,21 +75,22 @@ class Pipeline:
     grip: object = None  #: () -> the driving hand's grip, 0 open .. 1 closed (held, not forecast), for a gripper joint
     beyond: int = 0  #: ticks that sampled past the end of their forecast (then held its last frame)
     tracking_ticks: int = 0
-    last_sample: tuple | None = None  #: (robot time sampled, (6, 3) torso-frame keypoints) of this tick
+    last_sample: tuple | None = None  #: (robot time sampled, (3,) forecast wrist in the torso frame) of this tick
     _traj: Trajectory | None = None
-    _frames: dict = field(default_factory=dict)  #: frame index -> (joints, keypoints) of the followed forecast
+    _frames: dict = field(default_factory=dict)  #: frame index -> (joints, wrist keypoint) of the followed forecast
     _shown: np.ndarray | None = None  #: joint target of the previous tick
     _offset: np.ndarray | None = None  #: joint step from the new forecast to what was shown at the switch
     _offset_t: float = 0.0
 
     def _frame(self, traj: Trajectory, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(joint angles, forecast wrist) of frame ``k`` of the followed forecast, retargeted on first use."""
         got = self._frames.get(k)
         if got is None:
             kp = traj.keypoints[k] if traj.keypoints is not None else arm_lie_to_torso_keypoints(traj.frames[k], traj.lengths)
             arm = side_keypoints(kp, self.side)
             if self.grip is not None:
                 arm["grip"] = self.grip()
-            got = self._frames[k] = (self.retargeter.retarget(arm, self.side), kp)
+            got = self._frames[k] = (self.retargeter.retarget(arm, self.side), arm["wrist"])
         return got
 
     def target(self, now: float) -> np.ndarray | None:
@@ -103,10 +104,10 @@ class Pipeline:
         switched = traj is not self._traj
         if switched:
             self._traj, self._frames = traj, {}
-        q, kp = self._frame(traj, k)
+        q, wrist = self._frame(traj, k)
         if a > 0.0:
-            q1, kp1 = self._frame(traj, k + 1)
-            q, kp = q + a * (q1 - q), kp + a * (kp1 - kp)
+            q1, wrist1 = self._frame(traj, k + 1)
+            q, wrist = q + a * (q1 - q), wrist + a * (wrist1 - wrist)
         if self.smooth_s > 0:
             if switched:
                 self._offset = None if self._shown is None or len(traj.frames) == 1 else self._shown - q
@@ -114,7 +115,7 @@ class Pipeline:
             if self._offset is not None:
                 q = q + self._offset * math.exp(-max(now - self._offset_t, 0.0) / self.smooth_s)
         self._shown = q
-        self.last_sample = (t, kp)
+        self.last_sample = (t, wrist)
         return q
 
 

@@ -12,6 +12,7 @@ reports timing, latency and link statistics.
 
 from __future__ import annotations
 
+import math
 import os
 import secrets
 import sys
@@ -37,7 +38,6 @@ from stlie.runtime.progress import start_progress
 from stlie.runtime.scoring import Reference, Scorer
 from stlie.runtime.sources import load_source
 from stlie.runtime.ticklog import STATE_CODE, STATES, TickConsumer, TickRing
-from stlie.runtime.trajectory import SIDES
 
 TRACKING_CODE = STATE_CODE[SafetyState.TRACKING]
 
@@ -223,6 +223,7 @@ class Session:
         self.scorer = self._scorer(**score) if self.demo else None
         self.consumer = TickConsumer(self.ring, self._consume_ticks(), self.opts.log, self._log_header, self._log_row)
         self.timing = LoopTiming(self.rate)
+        self._nan_rows = (np.full(len(self.cfg.joint_names), np.nan), np.full(3, np.nan))
         self.fault = None
         return self.consumer
 
@@ -388,18 +389,20 @@ class Session:
         ring.state[i] = codes  # list(SafetyState) order, as STATE_CODE
         ring.cmd[i] = cmds
         tracking = (codes == TRACKING_CODE).tolist()
+        nan_q, nan_w = self._nan_rows
+        sampled, wrists = [], []
         for k, p in enumerate(self.pipelines):
             p.robot.command_positions(cmds[k])
-            target = targets[k]
             p.tracking_ticks += tracking[k]
-            ring.target[i, k] = np.nan if target is None else target
-            if p.last_sample is not None:
-                ring.t_sample[i, k] = p.last_sample[0]
-                ring.wrist[i, k] = p.last_sample[1][SIDES[p.side][2]]
-            else:
-                ring.t_sample[i, k] = np.nan
+            s = p.last_sample
+            sampled.append(math.nan if s is None else s[0])
+            wrists.append(nan_w if s is None else s[1])
             if p.runner.failed and self.fault is None:
                 self.fault = f"the {p.name} predictor failed: {p.runner.failed}"
+        # One row write each (not one per pipeline): this runs every tick.
+        ring.target[i] = [nan_q if t is None else t for t in targets]
+        ring.t_sample[i] = sampled
+        ring.wrist[i] = wrists
         ring.commit()
         if self.fault is not None:
             return False

@@ -28,6 +28,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from robots.backends.sim import SimRobot
+from stlie.runtime.control_loop import LoopTiming
 from stlie.features import arm_lie_to_torso_keypoints
 from stlie.runtime.pipeline import FixedRunner, recording_trajectory
 from stlie.runtime.session import RunOptions, Session
@@ -108,6 +109,20 @@ class CachedForecaster:
         self.forecaster.close()
 
 
+class SimulatedTiming(LoopTiming):
+    """A simulated loop's timing: every tick on its deadline, taking no time (only the count is news)."""
+
+    def record(self, start: float, compute_s: float) -> None:
+        self.ticks += 1
+
+    def summary(self) -> dict[str, float]:
+        if not self.ticks:
+            return {}
+        p = 1000.0 / self.rate_hz
+        return {"nominal_ms": p, "period_p50_ms": p, "period_p99_ms": p, "period_max_ms": p, "jitter_std_ms": 0.0, "abs_dev_p99_ms": 0.0,
+                "compute_p50_ms": 0.0, "compute_p99_ms": 0.0, "compute_max_ms": 0.0, "overruns": 0, "ticks": self.ticks}
+
+
 class SimulatedSession(Session):
     """``Session.run`` on a simulated clock (demo mode only: it needs the recording).
 
@@ -181,6 +196,7 @@ class SimulatedSession(Session):
             robots.append(("floor", "floor", robot))
             extra.append(self._floor_pipeline(robot))
         self.setup([r for r in robots if r[0] != "floor"], extra, floor_ee=self.floor_ee, keep_ee=self.keep_ee)
+        self.timing = SimulatedTiming(self.rate)
         return [r for _, _, r in robots]
 
     def run(self) -> dict:
