@@ -159,7 +159,7 @@ class IKRetargeter:
         kp = validate_keypoints(keypoints, side)
         neutral = self.neutral * _MIRROR if side == "left" else self.neutral
         offset = kp["wrist"] - kp["shoulder"] - neutral
-        return np.clip(self.center + self.scale * offset, self.box_min, self.box_max)
+        return np.minimum(np.maximum(self.center + self.scale * offset, self.box_min), self.box_max)  # np.clip costs twice as much
 
     def hand_target_rotation(self, keypoints: Mapping[str, object], side: str | None = None) -> np.ndarray | None:
         """End-effector target rotation (3x3), or None without a hand keypoint."""
@@ -176,7 +176,7 @@ class IKRetargeter:
     def solve(self, position: np.ndarray, rotation: np.ndarray | None = None) -> np.ndarray:
         """Joint angles (config order) putting ee_site at ``position`` (and ``rotation`` if given)."""
         position = np.asarray(position, dtype=float)
-        if position.shape != (3,) or (not math.isfinite(np.add.reduce(position)) and not np.all(np.isfinite(position))):
+        if position.shape != (3,) or (not math.isfinite(sum(position.tolist())) and not np.all(np.isfinite(position))):
             raise PoseError(f"IK target position must be 3 finite numbers (m), got {position}")
         cost = self._orientation_cost if rotation is not None else 0.0
         if cost != self._cost_set:  # mink rebuilds the task's weights on every set: only when it changes

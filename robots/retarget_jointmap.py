@@ -62,7 +62,7 @@ def validate_keypoints(keypoints: Mapping[str, object], side: str) -> dict[str, 
         p = np.asarray(keypoints[name], dtype=float)
         if p.shape != (3,):
             raise PoseError(f"keypoint '{name}' must have shape (3,), got {p.shape}")
-        if not math.isfinite(np.add.reduce(p)) and not np.all(np.isfinite(p)):  # the sum: one reduction in the usual case
+        if not math.isfinite(sum(p.tolist())) and not np.all(np.isfinite(p)):  # the sum: one cheap check in the usual case
             raise PoseError(f"keypoint '{name}' contains NaN or inf: {p}; drop the frame or fill the gap upstream")
         out[name] = p
     return out

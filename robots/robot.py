@@ -77,3 +77,32 @@ class RobotBase:
 
     def __exit__(self, *exc: object) -> None:
         self.disconnect()  # type: ignore[attr-defined]
+
+
+class RobotGroup:
+    """Several robots read and commanded as one, every control tick: (arms, n) arrays in and out.
+
+    The same calls as each robot's own ``read_state`` and ``command_positions``; a backend can
+    offer a faster group of its own robots (a class attribute ``Group``), which :func:`group` picks.
+    """
+
+    def __init__(self, robots) -> None:
+        self.robots = list(robots)
+
+    def read_positions(self, out: np.ndarray) -> None:
+        """Every robot's measured joint angles (rad) into the rows of ``out`` (arms, n)."""
+        for k, r in enumerate(self.robots):
+            out[k] = r.read_state().position
+
+    def command(self, cmds: np.ndarray) -> None:
+        """Row k of ``cmds`` (arms, n), rad, to robot k."""
+        for k, r in enumerate(self.robots):
+            r.command_positions(cmds[k])
+
+
+def group(robots) -> RobotGroup:
+    """A group of ``robots``: their backend's own where all are of one backend that has one, else the plain loop."""
+    robots = list(robots)
+    kinds = {type(r) for r in robots}
+    own = getattr(next(iter(kinds)), "Group", None) if len(kinds) == 1 else None
+    return own(robots) if own is not None else RobotGroup(robots)

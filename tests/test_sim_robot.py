@@ -153,3 +153,59 @@ def test_keypoints_to_motion_pipeline(name: str) -> None:
             robot.command_positions(cmd)
         assert layer.state.value == "tracking"
         assert np.max(np.abs(robot.read_state().position - target)) < 0.03  # ~20 ms of servo lag
+
+
+@pytest.mark.parametrize("realtime", [True, False])
+@pytest.mark.parametrize("tau", [0.0, 0.05])
+def test_group_drives_arms_exactly_as_their_own_calls(ur_config, realtime: bool, tau: float) -> None:
+    from robots.robot import group
+
+    clock = FakeClock()
+    make = lambda: [SimRobot(ur_config, realtime=realtime, clock=clock, response_tau=tau) for _ in range(3)]  # noqa: E731
+    alone, banded = make(), make()
+    g = group(banded)
+    assert type(g).__name__ == "SimRobotGroup"
+    for r in alone + banded:
+        r.connect()
+    rng = np.random.default_rng(0)
+    home = np.asarray(ur_config.home)
+    got, want = np.zeros((3, 6)), np.zeros((3, 6))
+    for k in range(200):
+        clock.t += 0.005
+        cmds = np.clip(home + 0.3 * np.sin(0.02 * k + np.arange(3)[:, None]) + 0.01 * rng.standard_normal((3, 6)),
+                       ur_config.lower_limits, ur_config.upper_limits)
+        if k == 120:  # one arm reconnects mid-run: its filter restarts from where it stands, in both
+            alone[1].connect()
+            banded[1].connect()
+        for j, r in enumerate(alone):
+            want[j] = r.read_state().position
+            r.command_positions(cmds[j])
+        g.read_positions(got)
+        g.command(cmds)
+        np.testing.assert_array_equal(got, want)
+    if tau:  # a robot's own command after group commands continues the same filter
+        clock.t += 0.005
+        alone[0].command_positions(home)
+        banded[0].command_positions(home)
+    clock.t += 0.005
+    np.testing.assert_array_equal([r.read_state().position for r in banded], [r.read_state().position for r in alone])
+
+
+def test_group_refuses_out_of_limit_commands_naming_the_joint(ur_config) -> None:
+    from robots.robot import RobotGroup, group
+
+    robots = [SimRobot(ur_config, realtime=False) for _ in range(2)]
+    g = group(robots)
+    for r in robots:
+        r.connect()
+    cmds = np.tile(np.asarray(ur_config.home, dtype=float), (2, 1))
+    cmds[1, 2] = ur_config.upper_limits[2] + 0.1
+    with pytest.raises(SafetyError, match=ur_config.joint_names[2]):
+        g.command(cmds)
+    cmds[1, 2] = np.nan
+    with pytest.raises(SafetyError, match="non-finite"):
+        g.command(cmds)
+    with pytest.raises(SafetyError, match="shape"):
+        g.command(cmds[:1])
+    # robots of different backends get the plain loop over their own calls
+    assert type(group([robots[0], object()])) is RobotGroup

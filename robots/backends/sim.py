@@ -16,7 +16,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from robots.config import RobotConfig
-from robots.robot import JointState, RobotBase
+from robots.robot import JointState, RobotBase, RobotGroup
 from sim.mujoco_arm import MujocoArm
 from stlie.errors import ConfigError, RobotError, SafetyError
 
@@ -71,7 +71,7 @@ class SimRobot(RobotBase):
         self._idx = np.array([model_joints.index(j) for j in config.joint_names], dtype=int)
         self._qadr, self._dadr = self.arm.addresses(self._idx)
         # Read through slices where the joints are contiguous (every shipped arm): a slice's copy is cheaper than a gather.
-        self._qat, self._dat = _as_slice(self._qadr), _as_slice(self._dadr)
+        self._qat, self._dat, self._cat = _as_slice(self._qadr), _as_slice(self._dadr), _as_slice(self._idx)
         self._lower = np.asarray(config.lower_limits, dtype=float)
         self._upper = np.asarray(config.upper_limits, dtype=float)
         self._lower_ok, self._upper_ok = self._lower - LIMIT_TOLERANCE, self._upper + LIMIT_TOLERANCE
@@ -194,3 +194,74 @@ class SimRobot(RobotBase):
     def _require_connected(self) -> None:
         if not self._connected:
             raise RobotError(f"robot '{self.config.name}' is not connected; call connect() or use it as a context manager")
+
+
+class SimRobotGroup(RobotGroup):
+    """Simulated arms read and commanded together: each arm's own arithmetic, the per-arm NumPy calls done once for all.
+
+    A sweep drives a hundred arms at 500 Hz, where a call on a 6-vector costs as much as one on
+    all of them: the limit check and the servoJ filter run on (arms, n) arrays here. The filter
+    state stays each robot's (``_filtered`` is a row of this group's array), so a robot's own
+    ``command_positions`` between group commands continues it exactly.
+    """
+
+    def __init__(self, robots) -> None:
+        super().__init__(robots)
+        rs = self.robots
+        self._lo = np.stack([r._lower_ok for r in rs])
+        self._hi = np.stack([r._upper_ok for r in rs])
+        taus = {r.response_tau for r in rs}
+        self._tau = taus.pop() if len(taus) == 1 else None  #: one filter constant for all (else each robot filters itself)
+        self._filtered = np.zeros(self._lo.shape)
+
+    def read_positions(self, out: np.ndarray) -> None:
+        for k, r in enumerate(self.robots):
+            if not r._connected:
+                r._require_connected()
+            if r.realtime:
+                now = r._clock()
+                if now != r._advanced_to:
+                    r._advanced_to = now
+                    r.arm.step_until(now - r._t0)
+            out[k] = r.arm.data.qpos[r._qat]
+
+    def command(self, cmds: np.ndarray) -> None:
+        cmds = np.asarray(cmds, dtype=float)
+        if cmds.shape != self._lo.shape or not ((cmds >= self._lo) & (cmds <= self._hi)).all():
+            if cmds.ndim != 2 or len(cmds) != len(self.robots):
+                raise SafetyError(f"commands for {len(self.robots)} arms must have shape {self._lo.shape}, got {cmds.shape}")
+            for k, r in enumerate(self.robots):
+                r.check_command(cmds[k])  # raises the robot's own error naming the joint
+        rs = self.robots
+        for r in rs:
+            if not r._connected:
+                r._require_connected()
+            if r.realtime:
+                now = r._clock()
+                if now != r._advanced_to:  # the previous target acted until now
+                    r._advanced_to = now
+                    r.arm.step_until(now - r._t0)
+        tau = self._tau
+        if tau is None:
+            for k, r in enumerate(rs):
+                r._set(cmds[k])
+        else:
+            if tau > 0:
+                F, a = self._filtered, []
+                for k, r in enumerate(rs):
+                    now = r.arm.time
+                    if r._filtered is None or r._filtered.base is not F:
+                        F[k] = r.arm.qpos[r._idx]
+                        r._filtered = F[k]  # a view: the robot's own filter state
+                    a.append(1.0 - math.exp(-max(now - r._filtered_t, r._period) / tau))
+                    r._filtered_t = now
+                F += np.asarray(a)[:, None] * (cmds - F)
+                cmds = F
+            for k, r in enumerate(rs):
+                r.arm.data.ctrl[r._cat] = cmds[k]
+        for r in rs:
+            if not r.realtime:
+                r.arm.step_until(r.arm.time + r._period)
+
+
+SimRobot.Group = SimRobotGroup

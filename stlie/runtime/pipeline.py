@@ -75,23 +75,31 @@ class Pipeline:
     grip: object = None  #: () -> the driving hand's grip, 0 open .. 1 closed (held, not forecast), for a gripper joint
     beyond: int = 0  #: ticks that sampled past the end of their forecast (then held its last frame)
     tracking_ticks: int = 0
-    last_sample: tuple | None = None  #: (robot time sampled, (3,) forecast wrist in the torso frame) of this tick
+    last_sample: tuple | None = None  #: (robot time sampled, forecast wrist in the torso frame: 3 floats) of this tick
     _traj: Trajectory | None = None
     _frames: dict = field(default_factory=dict)  #: frame index -> (joints, wrist keypoint) of the followed forecast
+    _steps: dict = field(default_factory=dict)  #: frame index k -> joints of frame k + 1 minus those of frame k
     _shown: np.ndarray | None = None  #: joint target of the previous tick
     _offset: np.ndarray | None = None  #: joint step from the new forecast to what was shown at the switch
     _offset_t: float = 0.0
 
-    def _frame(self, traj: Trajectory, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """(joint angles, forecast wrist) of frame ``k`` of the followed forecast, retargeted on first use."""
+    def _frame(self, traj: Trajectory, k: int) -> tuple[np.ndarray, list]:
+        """(joint angles, forecast wrist as 3 floats) of frame ``k`` of the followed forecast, retargeted on first use."""
         got = self._frames.get(k)
         if got is None:
             kp = traj.keypoints[k] if traj.keypoints is not None else arm_lie_to_torso_keypoints(traj.frames[k], traj.lengths)
             arm = side_keypoints(kp, self.side)
             if self.grip is not None:
                 arm["grip"] = self.grip()
-            got = self._frames[k] = (self.retargeter.retarget(arm, self.side), arm["wrist"])
+            got = self._frames[k] = (self.retargeter.retarget(arm, self.side), arm["wrist"].tolist())
         return got
+
+    def _step_to(self, k: int) -> np.ndarray:
+        """Joint step from frame ``k`` to ``k + 1`` of the followed forecast (computed once per pair, not per tick)."""
+        d = self._steps.get(k)
+        if d is None:
+            d = self._steps[k] = self._frame(self._traj, k + 1)[0] - self._frame(self._traj, k)[0]
+        return d
 
     def target(self, now: float) -> np.ndarray | None:
         """Joint target for the instant this tick's command lands (now + lead), or None before any forecast."""
@@ -103,11 +111,12 @@ class Pipeline:
         self.beyond += beyond
         switched = traj is not self._traj
         if switched:
-            self._traj, self._frames = traj, {}
+            self._traj, self._frames, self._steps = traj, {}, {}
         q, wrist = self._frame(traj, k)
         if a > 0.0:
-            q1, wrist1 = self._frame(traj, k + 1)
-            q, wrist = q + a * (q1 - q), wrist + a * (wrist1 - wrist)
+            w1 = self._frame(traj, k + 1)[1]
+            q = q + a * self._step_to(k)
+            wrist = [w + a * (v - w) for w, v in zip(wrist, w1)]
         if self.smooth_s > 0:
             if switched:
                 self._offset = None if self._shown is None or len(traj.frames) == 1 else self._shown - q

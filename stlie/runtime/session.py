@@ -24,6 +24,7 @@ import numpy as np
 
 from robots.config import RobotConfig, load_robot_config
 from robots.registry import make_robot
+from robots.robot import group as robot_group
 from robots.retarget import make_retargeter
 from robots.safety import SafetyLayer, SafetyState
 from stlie.errors import ConfigError
@@ -219,6 +220,7 @@ class Session:
                                   ee_reach=self.ee_reach())
         for k, p in enumerate(self.pipelines):
             p.safety = self.safety.arm(k)
+        self.arms = robot_group([p.robot for p in self.pipelines])  #: read and commanded together every tick
         self.ring = TickRing([p.name for p in self.pipelines], len(self.cfg.joint_names), capacity=int(self.rate * 10) + 64)
         self.scorer = self._scorer(**score) if self.demo else None
         self.consumer = TickConsumer(self.ring, self._consume_ticks(), self.opts.log, self._log_header, self._log_row)
@@ -377,10 +379,10 @@ class Session:
         ring.t[i] = now
         ring.latency[i] = self.link.latency() if self.link is not None else self.opts.latency
         targets = []
-        for k, p in enumerate(self.pipelines):
+        for p in self.pipelines:
             p.last_sample = None
             targets.append(p.target(now))
-            ring.q[i, k] = p.robot.read_state().position
+        self.arms.read_positions(ring.q[i])
         return i, targets, age
 
     def _tick_commands(self, i: int, targets: list, cmds: np.ndarray, codes: np.ndarray) -> bool:
@@ -391,8 +393,8 @@ class Session:
         tracking = (codes == TRACKING_CODE).tolist()
         nan_q, nan_w = self._nan_rows
         sampled, wrists = [], []
+        self.arms.command(cmds)
         for k, p in enumerate(self.pipelines):
-            p.robot.command_positions(cmds[k])
             p.tracking_ticks += tracking[k]
             s = p.last_sample
             sampled.append(math.nan if s is None else s[0])
