@@ -216,13 +216,7 @@ class SimRobotGroup(RobotGroup):
 
     def read_positions(self, out: np.ndarray) -> None:
         for k, r in enumerate(self.robots):
-            if not r._connected:
-                r._require_connected()
-            if r.realtime:
-                now = r._clock()
-                if now != r._advanced_to:
-                    r._advanced_to = now
-                    r.arm.step_until(now - r._t0)
+            _advance(r)
             out[k] = r.arm.data.qpos[r._qat]
 
     def command(self, cmds: np.ndarray) -> None:
@@ -232,36 +226,42 @@ class SimRobotGroup(RobotGroup):
                 raise SafetyError(f"commands for {len(self.robots)} arms must have shape {self._lo.shape}, got {cmds.shape}")
             for k, r in enumerate(self.robots):
                 r.check_command(cmds[k])  # raises the robot's own error naming the joint
-        rs = self.robots
-        for r in rs:
-            if not r._connected:
-                r._require_connected()
-            if r.realtime:
-                now = r._clock()
-                if now != r._advanced_to:  # the previous target acted until now
-                    r._advanced_to = now
-                    r.arm.step_until(now - r._t0)
-        tau = self._tau
-        if tau is None:
+        rs, tau = self.robots, self._tau
+        if tau is None:  # arms with different filters: each filters its own
             for k, r in enumerate(rs):
+                _advance(r)
                 r._set(cmds[k])
-        else:
-            if tau > 0:
-                F, a = self._filtered, []
-                for k, r in enumerate(rs):
-                    now = r.arm.time
-                    if r._filtered is None or r._filtered.base is not F:
-                        F[k] = r.arm.qpos[r._idx]
-                        r._filtered = F[k]  # a view: the robot's own filter state
-                    a.append(1.0 - math.exp(-max(now - r._filtered_t, r._period) / tau))
-                    r._filtered_t = now
-                F += np.asarray(a)[:, None] * (cmds - F)
-                cmds = F
+        elif tau > 0:
+            F, a = self._filtered, []
             for k, r in enumerate(rs):
+                _advance(r)  # the previous target acted until now
+                now = r.arm.data.time
+                if r._filtered is None or r._filtered.base is not F:
+                    F[k] = r.arm.qpos[r._idx]
+                    r._filtered = F[k]  # a view: the robot's own filter state
+                a.append(1.0 - math.exp(-max(now - r._filtered_t, r._period) / tau))
+                r._filtered_t = now
+            F += np.asarray(a)[:, None] * (cmds - F)
+            cmds = F
+        else:
+            for r in rs:
+                _advance(r)
+        for k, r in enumerate(rs):
+            if tau is not None:
                 r.arm.data.ctrl[r._cat] = cmds[k]
-        for r in rs:
             if not r.realtime:
-                r.arm.step_until(r.arm.time + r._period)
+                r.arm.step_until(r.arm.data.time + r._period)
+
+
+def _advance(r: SimRobot) -> None:
+    """``r``'s connection check and, in real time, its physics advanced to its clock (``SimRobot.read_state``'s first half)."""
+    if not r._connected:
+        r._require_connected()
+    if r.realtime:
+        now = r._clock()
+        if now != r._advanced_to:
+            r._advanced_to = now
+            r.arm.step_until(now - r._t0)
 
 
 SimRobot.Group = SimRobotGroup

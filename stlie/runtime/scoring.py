@@ -22,6 +22,7 @@ space, not solved by IK every tick: 1.3 ms per solve at 500 Hz would cost more t
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -34,6 +35,11 @@ from stlie.runtime.ticklog import STATE_CODE, TickRing
 BIN_MM = 0.5
 BINS = 8000  #: up to 4 m
 TRACKING = STATE_CODE[SafetyState.TRACKING]
+
+
+def _norm(v: np.ndarray) -> float:
+    """Euclidean norm of a vector: what np.linalg.norm computes (sqrt of the dot), without its overhead per call."""
+    return math.sqrt(v @ v)
 
 
 @dataclass
@@ -201,18 +207,18 @@ class Scorer:
                 s.joint_sum_sq += float(((q - q_ref) ** 2).sum())
                 s.joint_n += len(q)
                 if ref_ee is not None:
-                    mm = float(np.linalg.norm(ee - ref_ee)) * 1000.0
+                    mm = _norm(ee - ref_ee) * 1000.0
                     s.ee.add1(mm)
                     w = s.windows.setdefault(int(t // self.window_s), [0.0, 0])
                     w[0] += mm * mm
                     w[1] += 1
                 if floor is not None and ee is not None:
-                    s.vs_floor.add1(float(np.linalg.norm(ee - floor)) * 1000.0)
+                    s.vs_floor.add1(_norm(ee - floor) * 1000.0)
                 ts = ring.t_sample[i, p]
                 if np.isfinite(ts):
                     w = self.true_wrist(ts)
                     if w is not None:
-                        s.forecast.add1(float(np.linalg.norm(ring.wrist[i, p] - w)) * 1000.0)
+                        s.forecast.add1(_norm(ring.wrist[i, p] - w) * 1000.0)
             if self.kept is not None:
                 self.kept.append((t, ref_ee, ees))
 
