@@ -238,17 +238,37 @@ def test_a_run_can_record_its_arms_to_mp4(tmp_path):
 
 
 def test_a_sweep_is_deterministic_for_a_seed_in_one_or_two_processes():
-    """Same seed: the same numbers whether latencies share one process's forecast cache or are split over two."""
+    """Same seed: the same numbers whether latencies share one process's forecast cache or are split over two
+    (three latencies on two workers: one of them is split by method between the two)."""
     from stlie.evaluation.robot_sweep import SweepSpec, run_sweep
 
     def sweep(workers: int, seed: int = 0) -> dict:
-        spec = SweepSpec(latencies_ms=[100.0, 300.0], methods=["none", "constant_velocity"], duration_s=6.0, workers=workers, seed=seed,
-                         jitter_s=0.02, loss=0.05)
-        return run_sweep(spec, progress=False)["methods"]
+        spec = SweepSpec(latencies_ms=[100.0, 300.0, 500.0], methods=["none", "constant_velocity"], duration_s=6.0, workers=workers,
+                         seed=seed, jitter_s=0.02, loss=0.05)
+        return run_sweep(spec, progress=False)
 
     one, two, other = sweep(1), sweep(2), sweep(1, seed=4)
-    assert one == two
-    assert one["constant_velocity"]["ee_rms_mm"] != other["constant_velocity"]["ee_rms_mm"]
+    assert one["methods"] == two["methods"] and one["per_source"] == two["per_source"]
+    assert one["series"]["latency_ms"] == two["series"]["latency_ms"] == 100.0
+    np.testing.assert_array_equal(one["series"]["ee"]["constant_velocity"], two["series"]["ee"]["constant_velocity"])
+    assert one["methods"]["constant_velocity"]["ee_rms_mm"] != other["methods"]["constant_velocity"]["ee_rms_mm"]
+
+
+def test_lockstep_groups_split_only_the_leftover_latencies_by_method():
+    from stlie.evaluation.robot_sweep import sweep_groups
+
+    methods = ["none", "constant_velocity", "dctmlp", "oracle"]
+    lats = [float(x) for x in range(0, 1001, 50)]
+    for groups, whole in ((1, 200.0), (2, 200.0), (2, 0.0), (3, 50.0), (4, 0.0), (5, 1000.0)):
+        got = sweep_groups(lats, methods, groups, whole)
+        assert len(got) == groups
+        units = [(lat, m) for g in got for lat, at in g for m in at]
+        assert sorted(units) == sorted((lat, m) for lat in lats for m in methods)  # each point exactly once
+        arms = [sum(len(at) for _, at in g) for g in got]
+        assert max(arms) - min(arms) <= 1, (groups, arms)
+        split = [lat for g in got for lat, at in g if len(at) < len(methods)]
+        assert whole not in split and len(set(split)) == len(lats) % groups
+
 
 
 def _without_wall_times(d):

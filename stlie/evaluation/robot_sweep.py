@@ -137,13 +137,14 @@ _CACHE: dict = {}  #: per worker process: source index -> forecast store (kept f
 _PROGRESS = None  #: per worker process: a queue for (points done) progress, set by the pool's initializer
 
 
-def run_points(spec: SweepSpec, methods: list[str], src: int, source: str | None, latencies_ms: list[float],
+def run_points(spec: SweepSpec, methods: list[str], src: int, source: str | None, points: list[tuple[float, list[str]]],
                series_latency: float | None, progress=None) -> dict:
-    """Every method at each of ``latencies_ms`` on one source, in lockstep with the source's floor arm.
+    """Each (latency, its methods) of ``points`` on one source, in lockstep with the source's floor arm.
 
     Returns ``{"name", "duration_s", "floor": the floor run's summary, "points": latency -> the
-    methods' summaries}``. ``series_latency`` (one of them, or None) also keeps its hand paths and
-    joints for the figures. ``progress(points)`` is told the share of the points done, now and then.
+    methods' summaries}``. ``series_latency`` (one of them, run with every method, or None) also keeps
+    its hand paths and joints for the figures. ``progress(points)`` is told the share of the points
+    done, now and then. ``methods`` is the sweep's list, the order of the series' paths.
     """
     from stlie.runtime.simulated import SimulatedSession, run_together
 
@@ -154,15 +155,18 @@ def run_points(spec: SweepSpec, methods: list[str], src: int, source: str | None
     duration = floor.opts.duration  # cut to the recording
     reference = floor.reference()
     sessions = []
-    for lat in latencies_ms:
+    latencies_ms = [lat for lat, _ in points]
+    for lat, at in points:
         keep = lat == series_latency
-        sessions.append(SimulatedSession(_options(spec, source, lat / 1000.0, duration), methods=methods, reference=reference,
-                                         forecast_cache=_CACHE[src], keep_ee=keep, record_joints=keep))
+        sessions.append(SimulatedSession(_options(spec, source, lat / 1000.0, duration), methods=methods if keep else at,
+                                         reference=reference, forecast_cache=_CACHE[src], keep_ee=keep, record_joints=keep))
     ticks = (duration + floor.opts.preroll_s + 0.5) * floor.rate
     on_tick = None
     if progress is not None:
+        weight = _weight(points, methods)
+
         def on_tick(tick: int) -> None:
-            progress(len(sessions) * min(tick / ticks, 1.0))
+            progress(weight * min(tick / ticks, 1.0))
 
     # The longest horizon any of them will ask for: the longest latency, 3 sigma of jitter, two frame
     # intervals of age. Computed at it from the first request on, each window's forecast serves every
@@ -180,7 +184,7 @@ def run_points(spec: SweepSpec, methods: list[str], src: int, source: str | None
     summaries = run_together([floor] + sessions, on_tick, on_built=hook)
     out = {"name": floor.rec.name, "duration_s": duration, "floor": summaries[0]["floor"], "points": {}}
     for lat, s, summary in zip(latencies_ms, sessions, summaries[1:]):
-        point = out["points"][lat] = {"methods": {m: summary[m] for m in methods}, "fault": summary.get("fault")}
+        point = out["points"][lat] = {"methods": {m: summary[m] for m in s.methods}, "fault": summary.get("fault")}
         if lat == series_latency:
             kept = s.scorer.kept
             point["series"] = {
@@ -189,6 +193,11 @@ def run_points(spec: SweepSpec, methods: list[str], src: int, source: str | None
                 "ee": {m: np.stack([k[2][i] for k in kept]) for i, m in enumerate(methods)},
                 "video_t": np.asarray(s.recorder.t), "video_q": s.recorder.tracks()}
     return out
+
+
+def _weight(points: list[tuple[float, list[str]]], methods: list[str]) -> float:
+    """How many whole (every method) latency points ``points`` make, for the progress bar."""
+    return sum(len(at) for _, at in points) / len(methods)
 
 
 def _points_task(args):
@@ -205,6 +214,31 @@ def latency_groups(latencies: list[float], groups: int) -> list[list[float]]:
     ordered = sorted(latencies, reverse=True)
     groups = max(1, min(groups, len(ordered)))
     return [ordered[g::groups] for g in range(groups)]
+
+
+def sweep_groups(latencies: list[float], methods: list[str], groups: int, whole: float | None = None) -> list[list[tuple[float, list[str]]]]:
+    """(latency, methods) points in ``groups`` lockstep groups with as equal a number of arms as can be.
+
+    Whole latencies are dealt as :func:`latency_groups` does; those left over when they do not
+    divide evenly (21 latencies on 2 workers: one) are split by method across the groups, so no
+    worker drives more arms than another by a whole latency's worth (~5% of a sweep's time).
+    ``whole`` (the time-series latency, whose figure needs every method in one run) is never split.
+    """
+    ordered = sorted(latencies, reverse=True)
+    groups = max(1, min(groups, len(ordered)))
+    full = len(ordered) // groups * groups
+    if whole in ordered[full:] and full:  # trade it for a latency that is dealt whole
+        i = ordered.index(whole)
+        ordered[i], ordered[full - 1] = ordered[full - 1], ordered[i]
+    out = [[(lat, list(methods)) for lat in ordered[g:full:groups]] for g in range(groups)]
+    units = [(lat, m) for lat in ordered[full:] for m in methods]
+    for g in range(groups):
+        for lat, m in units[g * len(units) // groups:(g + 1) * len(units) // groups]:
+            if out[g] and out[g][-1][0] == lat and lat in ordered[full:]:
+                out[g][-1][1].append(m)
+            else:
+                out[g].append((lat, [m]))
+    return [g for g in out if g]
 
 
 def _efficiency(none: float | None, method: float | None, floor: float | None) -> float | None:
@@ -257,7 +291,7 @@ def run_sweep(spec: SweepSpec, progress: bool = True) -> dict:
     per_source = -(-workers // len(spec.sources))
     tasks = [(k, spec, methods, i, s, group, lat_series if i == 0 else None)
              for k, (i, s, group) in enumerate((i, s, g) for i, s in enumerate(spec.sources)
-                                               for g in latency_groups(spec.latencies_ms, per_source))]
+                                               for g in sweep_groups(spec.latencies_ms, methods, per_source, lat_series))]
     workers = min(workers, len(tasks))  # a worker per lockstep group at most: more would only wait
     shown = [0.0] * len(tasks)
 
@@ -289,10 +323,14 @@ def run_sweep(spec: SweepSpec, progress: bool = True) -> dict:
                 k = task[0]
                 done.append((k, task[3], run_points(*task[1:], progress=lambda pts, k=k: advance(k, pts))))
         for k, i, out in sorted(done, key=lambda d: d[0]):
-            advance(k, float(len(tasks[k][5])))
+            advance(k, _weight(tasks[k][5], methods))
             prepared.setdefault(i, out)  # every group of a source runs the same floor: the first one's
-            for lat, r in out["points"].items():
-                points[(i, lat)] = r
+            for lat, r in out["points"].items():  # a latency split between groups: its methods from each
+                have = points.setdefault((i, lat), {"methods": {}, "fault": None})
+                have["methods"].update(r["methods"])
+                have["fault"] = have["fault"] or r.get("fault")
+                if "series" in r:
+                    have["series"] = r["series"]
     finally:
         bar.close()
         if pool is not None:
