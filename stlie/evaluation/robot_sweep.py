@@ -209,19 +209,13 @@ def _points_task(args):
     return run_points(*args[1:], progress=report)
 
 
-def latency_groups(latencies: list[float], groups: int) -> list[list[float]]:
-    """Latencies dealt into ``groups`` lockstep groups of near-equal size, longest first (longest horizons fill the cache)."""
-    ordered = sorted(latencies, reverse=True)
-    groups = max(1, min(groups, len(ordered)))
-    return [ordered[g::groups] for g in range(groups)]
-
-
 def sweep_groups(latencies: list[float], methods: list[str], groups: int, whole: float | None = None) -> list[list[tuple[float, list[str]]]]:
     """(latency, methods) points in ``groups`` lockstep groups with as equal a number of arms as can be.
 
-    Whole latencies are dealt as :func:`latency_groups` does; those left over when they do not
-    divide evenly (21 latencies on 2 workers: one) are split by method across the groups, so no
-    worker drives more arms than another by a whole latency's worth (~5% of a sweep's time).
+    Whole latencies are dealt round the groups longest first (the longest horizons fill the
+    forecast cache); those left over when they do not divide evenly (21 latencies on 2 workers:
+    one) are split by method across the groups, so no worker drives more arms than another by a
+    whole latency's worth (~5% of a sweep's time).
     ``whole`` (the time-series latency, whose figure needs every method in one run) is never split.
     """
     ordered = sorted(latencies, reverse=True)
