@@ -21,6 +21,7 @@ import numpy as np
 from robots.description import load_model
 from stlie.errors import ConfigError, RobotError
 
+
 @functools.lru_cache(maxsize=None)
 def shared_model(name: str) -> mujoco.MjModel:
     """The compiled model ``name``, one per process: every arm of that name simulates on it (read-only).

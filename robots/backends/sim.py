@@ -118,26 +118,17 @@ class SimRobot(RobotBase):
             self.arm.open_viewer()
 
     def read_state(self) -> JointState:
-        if not self._connected:
-            self._require_connected()
-        if self.realtime:
-            now = self._clock()
-            if now != self._advanced_to:  # as _advance, inline: this runs every tick of every arm
-                self._advanced_to = now
-                self.arm.step_until(now - self._t0)
-            stamp = now
-        else:
-            stamp = self._t0 + self.arm.time
+        self._advance()
+        # Without real time the reading is stamped on the simulated clock, so stamps stay consistent with motion.
+        stamp = self._advanced_to if self.realtime else self._t0 + self.arm.time
         data = self.arm.data
         return JointState(position=data.qpos[self._qat].copy(), velocity=data.qvel[self._dat].copy(), timestamp=stamp)
 
     def command_positions(self, q: np.ndarray) -> np.ndarray:
         """Set joint targets (rad). Refuses non-finite or out-of-limit targets with :class:`SafetyError`."""
-        if not self._connected:
-            self._require_connected()
+        self._advance()  # in real time, the previous target acted until now
         q = self.check_command(q)
         if self.realtime:
-            self._advance()  # the previous target acted until now
             self._set(q)
         else:
             self._set(q)
@@ -185,6 +176,9 @@ class SimRobot(RobotBase):
         self.arm.set_targets_at(self._idx, q)
 
     def _advance(self) -> None:
+        """The connection check and, in real time, the physics advanced to the clock."""
+        if not self._connected:
+            self._require_connected()
         if self.realtime:
             now = self._clock()
             if now != self._advanced_to:  # a command right after a reading finds the physics already there
@@ -216,7 +210,7 @@ class SimRobotGroup(RobotGroup):
 
     def read_positions(self, out: np.ndarray) -> None:
         for k, r in enumerate(self.robots):
-            _advance(r)
+            r._advance()
             out[k] = r.arm.data.qpos[r._qat]
 
     def command(self, cmds: np.ndarray) -> None:
@@ -229,12 +223,12 @@ class SimRobotGroup(RobotGroup):
         rs, tau = self.robots, self._tau
         if tau is None:  # arms with different filters: each filters its own
             for k, r in enumerate(rs):
-                _advance(r)
+                r._advance()
                 r._set(cmds[k])
         elif tau > 0:
             F, a = self._filtered, []
             for k, r in enumerate(rs):
-                _advance(r)  # the previous target acted until now
+                r._advance()  # the previous target acted until now
                 now = r.arm.data.time
                 if r._filtered is None or r._filtered.base is not F:
                     F[k] = r.arm.qpos[r._idx]
@@ -245,23 +239,12 @@ class SimRobotGroup(RobotGroup):
             cmds = F
         else:
             for r in rs:
-                _advance(r)
+                r._advance()
         for k, r in enumerate(rs):
             if tau is not None:
                 r.arm.data.ctrl[r._cat] = cmds[k]
             if not r.realtime:
                 r.arm.step_until(r.arm.data.time + r._period)
-
-
-def _advance(r: SimRobot) -> None:
-    """``r``'s connection check and, in real time, its physics advanced to its clock (``SimRobot.read_state``'s first half)."""
-    if not r._connected:
-        r._require_connected()
-    if r.realtime:
-        now = r._clock()
-        if now != r._advanced_to:
-            r._advanced_to = now
-            r.arm.step_until(now - r._t0)
 
 
 SimRobot.Group = SimRobotGroup

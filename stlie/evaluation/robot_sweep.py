@@ -158,7 +158,7 @@ def run_points(spec: SweepSpec, methods: list[str], src: int, source: str | None
     latencies_ms = [lat for lat, _ in points]
     for lat, at in points:
         keep = lat == series_latency
-        sessions.append(SimulatedSession(_options(spec, source, lat / 1000.0, duration), methods=methods if keep else at,
+        sessions.append(SimulatedSession(_options(spec, source, lat / 1000.0, duration), methods=at,
                                          reference=reference, forecast_cache=_CACHE[src], keep_ee=keep, record_joints=keep))
     ticks = (duration + floor.opts.preroll_s + 0.5) * floor.rate
     on_tick = None
@@ -228,7 +228,7 @@ def sweep_groups(latencies: list[float], methods: list[str], groups: int, whole:
     units = [(lat, m) for lat in ordered[full:] for m in methods]
     for g in range(groups):
         for lat, m in units[g * len(units) // groups:(g + 1) * len(units) // groups]:
-            if out[g] and out[g][-1][0] == lat and lat in ordered[full:]:
+            if out[g] and out[g][-1][0] == lat:
                 out[g][-1][1].append(m)
             else:
                 out[g].append((lat, [m]))
