@@ -45,6 +45,14 @@ def reference_work_s(repeats: int = 3) -> float:
     return best
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children (the sweep's workers, once the pool is closed)."""
+    import resource
+
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robot", default="ur5e")
@@ -61,9 +69,11 @@ def main() -> int:
     spec = SweepSpec(latencies_ms=parse_latencies(args.latencies), methods=args.methods.split(","), robot=args.robot,
                      duration_s=args.duration, workers=args.workers, checkpoint=args.checkpoint)
     ref_before = reference_work_s()
+    cpu0 = _cpu_s()
     t0 = time.perf_counter()
     results = run_sweep(spec, progress=sys.stderr.isatty())
     wall = time.perf_counter() - t0
+    cpu = _cpu_s() - cpu0
     ref_after = reference_work_s()
     if args.report:
         from stlie.evaluation.sweep_report import write_report
@@ -72,6 +82,7 @@ def main() -> int:
     pipelines = len(results["methods"])
     row = {"robot": args.robot, "control_rate_hz": results["control_rate_hz"], "motion_s": args.duration, "latencies": len(spec.latencies_ms),
            "methods_asked": len(spec.methods), "pipelines_per_run": pipelines, "workers": args.workers, "wall_s": round(wall, 1),
+           "cpu_s": round(cpu, 1),
            "target_s": 120.0, "simulated_arm_s_per_wall_s": round(args.duration * len(spec.latencies_ms) * pipelines / wall, 1),
            "reference_work_s": round((ref_before + ref_after) / 2, 3), "machine": machine()}
     print("| " + " | ".join(row) + " |")

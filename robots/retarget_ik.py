@@ -11,6 +11,9 @@ previous solution and runs a few QP iterations (daqp), so a 200 Hz stream
 converges over a few ticks and consecutive solutions stay close. Each iteration solves the QP
 ``mink.solve_ik`` would build (mink's frame task; the posture and limit terms, diagonal and box
 for hinge joints, added directly; DAQP with simple bounds): the same step at a third of the cost.
+Without orientation, a target near the end effector (the usual streaming case) takes a
+position-only step instead (world position error, MuJoCo's site Jacobian): a third of the cost
+again.
 
 With ``retarget.orientation`` and a hand keypoint, the hand frame's rotation
 away from the neutral hand frame (hand pointing forward, elbow plane vertical)
@@ -69,6 +72,7 @@ class IKRetargeter:
         orientation_cost: float = 0.5,
         damping: float = 1e-5,
         solver: str = "daqp",
+        near: float = 0.05,
     ) -> None:
         """
         Args:
@@ -82,6 +86,11 @@ class IKRetargeter:
             orientation_cost: weight of orientation error (per rad) when orientation is tracked.
             damping: Levenberg-Marquardt damping of the QP.
             solver: qpsolvers backend.
+            near: without orientation, a target closer than this to the end effector (m) is solved
+                by the position-only step (:meth:`_position_step`, a third of the cost); farther
+                ones by mink's frame task, which recovers from large jumps where the position step
+                can fold the arm (measured on random jumps of 0.3 m: 2.8 mm mean error after a warm
+                solve either way with this switch, 267 mm with the position step alone).
         """
         if not config.model:
             raise ConfigError(f"robot '{config.name}': IK retargeting needs 'model:' (a MuJoCo model in robots/descriptions)")
@@ -100,7 +109,7 @@ class IKRetargeter:
         self.scale = float(r.workspace_scale)
         self.track_orientation = bool(r.orientation)
         self.iterations, self.cold_iterations, self.tolerance = int(iterations), int(cold_iterations), float(tolerance)
-        self.solver, self.damping = solver, float(damping)
+        self.solver, self.damping, self.near = solver, float(damping), float(near)
         self._orientation_cost = float(orientation_cost)
 
         model = load_model(config.model)
@@ -131,6 +140,7 @@ class IKRetargeter:
         self._direct = self._direct_qp_possible()
         self._no_rows = np.zeros((0, model.nv))
         self._sense = np.zeros(model.nv, dtype=np.intc)
+        self._jac = np.zeros((3, model.nv))  #: the end-effector site's position Jacobian (scratch)
         self._fk_data = mujoco.MjData(model)
         home_pose = self.configuration.get_transform_frame_to_world(r.ee_site, "site")
         self.home_rotation = home_pose.rotation().as_matrix()
@@ -178,28 +188,35 @@ class IKRetargeter:
         position = np.asarray(position, dtype=float)
         if position.shape != (3,) or (not math.isfinite(sum(position.tolist())) and not np.all(np.isfinite(position))):
             raise PoseError(f"IK target position must be 3 finite numbers (m), got {position}")
-        cost = self._orientation_cost if rotation is not None else 0.0
-        if cost != self._cost_set:  # mink rebuilds the task's weights on every set: only when it changes
-            self.frame_task.set_orientation_cost(cost)
-            self._cost_set = cost
-        R = self._home_so3 if rotation is None else mink.SO3.from_matrix(np.asarray(rotation, dtype=float))
-        self.frame_task.set_target(mink.SE3.from_rotation_and_translation(R, position))
+        # Near the target, the cheap position step; a far one (a jump) takes mink's frame-task step, which
+        # stays robust there where the position step, from a distant start, can wind the arm into a fold.
+        conf = self.configuration
+        site_x = conf.data.site_xpos[self._site]  # a view: follows every update
+        target = position.tolist()
+        positional = rotation is None and self._direct and math.dist(site_x.tolist(), target) < self.near
+        if not positional:
+            cost = self._orientation_cost if rotation is not None else 0.0
+            if cost != self._cost_set:  # mink rebuilds the task's weights on every set: only when it changes
+                self.frame_task.set_orientation_cost(cost)
+                self._cost_set = cost
+            R = self._home_so3 if rotation is None else mink.SO3.from_matrix(np.asarray(rotation, dtype=float))
+            self.frame_task.set_target(mink.SE3.from_rotation_and_translation(R, position))
         iters = self.cold_iterations if self._cold else self.iterations
         err = float("nan")
         done = 0
         for done in range(1, iters + 1):
             # dt only scales the returned velocity: each iteration is one full Gauss-Newton step.
-            vel = self._step()
+            vel = self._position_step(position) if positional else self._step()
             if vel is None:
                 self.failures += 1  # keep the last solution rather than move on a failed QP
                 break
-            self.configuration.integrate_inplace(vel, 1.0)
-            err = math.dist(self.configuration.data.site_xpos[self._site], position)
+            conf.integrate_inplace(vel, 1.0)
+            err = math.dist(site_x.tolist(), target)
             if err < self.tolerance and rotation is None:
                 break
         self._cold = False
         self.last_error, self.last_iterations = err, done
-        return np.minimum(np.maximum(self.configuration.q[self._qadr], self.lower), self.upper)
+        return np.minimum(np.maximum(conf.data.qpos[self._qadr], self.lower), self.upper)
 
     def _direct_qp_possible(self) -> bool:
         """Whether :meth:`_step` may build mink's QP itself: hinge/slide joints only, every task term as assumed."""
@@ -213,7 +230,7 @@ class IKRetargeter:
         mink assembles it in Python at ~0.15-0.3 ms a call, most of a sweep's IK time. For an arm of
         hinge joints the posture task and the joint limits are plain diagonal and box terms, so they
         are added here directly; the frame task (its SE(3) error and Jacobian) stays mink's, and the
-        bounds go to DAQP as simple bounds. The same problem, the same solver: ``tests/test_retarget_ik.py``
+        bounds go to DAQP as simple bounds. The same problem, the same solver: ``tests/test_retarget.py``
         checks the step against ``mink.solve_ik``.
         """
         conf = self.configuration
@@ -229,6 +246,27 @@ class IKRetargeter:
         H.flat[:: len(q) + 1] += w * w + self.damping
         c = w * w * (q - self.posture_task.target_q) - ef @ Jf  # posture: weighted Jacobian w*I, weighted error -w*(q - home)
         # dq within gain * (limit - q), as ConfigurationLimit (an unlimited joint's limit is mjMAXVAL: no bound)
+        lim = self.limits[0]
+        x, _, exitflag, _ = daqp.solve(H, c, self._no_rows, lim.gain * (lim.upper - q), lim.gain * (lim.lower - q), self._sense)
+        return x if exitflag > 0 else None
+
+    def _position_step(self, position: np.ndarray) -> np.ndarray | None:
+        """One Gauss-Newton step toward the end-effector ``position`` alone (orientation free); None if the QP has no solution.
+
+        The residual is the world-frame position error with MuJoCo's site Jacobian, the textbook
+        problem: mink's frame task with a zero orientation weight measures position in the SE(3)
+        log of the full pose instead, which mixes the (untracked) rotation into the position rows.
+        The same posture, damping and limit terms as :meth:`_step`, at a third of its cost.
+        """
+        d = self.configuration.data
+        J = self._jac
+        mujoco.mj_jacSite(self.model, d, J, None, self._site)
+        q = d.qpos
+        w = self.posture_task.cost
+        w2 = w * w
+        H = J.T @ J
+        H.flat[:: len(q) + 1] += w2 + self.damping
+        c = w2 * (q - self.posture_task.target_q) - (position - d.site_xpos[self._site]) @ J
         lim = self.limits[0]
         x, _, exitflag, _ = daqp.solve(H, c, self._no_rows, lim.gain * (lim.upper - q), lim.gain * (lim.lower - q), self._sense)
         return x if exitflag > 0 else None

@@ -284,6 +284,79 @@ def test_ik_step_is_the_step_mink_solves(ur_cfg, orientation) -> None:
     assert bound_hit >= 5, "the comparison must include steps stopped by a joint limit"
 
 
+def test_ik_position_step_solves_its_qp(ur_cfg) -> None:
+    """The position-only step is the minimiser of its stated QP, checked independently of how it is built.
+
+    ``1/2 |J dq - (target - p)|^2 + 1/2 w^2 |q + dq - home|^2 + 1/2 damping |dq|^2`` within the
+    limit box, with J from finite differences of the forward kinematics (not MuJoCo's Jacobian):
+    the KKT conditions of a box-constrained QP (zero gradient inside the box, the gradient
+    pointing outward at an active bound) hold at the returned step. A wrong sign, weight,
+    Jacobian or bound breaks them.
+    """
+    lower = list(ur_cfg.lower_limits)
+    upper = list(ur_cfg.upper_limits)
+    lower[2], upper[2] = 1.0, 2.2  # a tight elbow range, so the bounds bind
+    cfg = dataclasses.replace(ur_cfg, lower_limits=lower, upper_limits=upper)
+    ik = IKRetargeter(cfg)
+    rng = np.random.default_rng(5)
+    center = np.array(cfg.retarget.workspace_center)
+    w2 = np.asarray(ik.posture_task.cost) ** 2 * np.ones(6)
+    lim = ik.limits[0]
+    at_bound = 0
+    for trial in range(40):
+        q = rng.uniform(ik.lower, ik.upper)
+        if trial % 3 == 0:
+            q[2] = ik.lower[2] if trial % 2 else ik.upper[2]
+        ik.reset(q)
+        target = center + rng.uniform(-0.6, 0.6, 3) * (1.0 if trial % 2 else 0.1)
+        qa = ik.configuration.data.qpos[ik._qadr].copy()
+        p0 = ik.ee_position(qa)
+        J = np.column_stack([(ik.ee_position(qa + 1e-6 * e) - ik.ee_position(qa - 1e-6 * e)) / 2e-6 for e in np.eye(6)])
+        dq = ik._position_step(target)
+        assert dq is not None
+        grad = J.T @ (J @ dq - (target - p0)) + w2 * (qa + dq - ik.home) + ik.damping * dq
+        hi, lo = lim.gain * (lim.upper - ik.configuration.q), lim.gain * (lim.lower - ik.configuration.q)
+        assert np.all(dq <= hi + 1e-9) and np.all(dq >= lo - 1e-9)
+        up, down = np.isclose(dq, hi, atol=1e-9), np.isclose(dq, lo, atol=1e-9)
+        free = ~(up | down)
+        scale = 1e-5 * (1.0 + np.abs(J.T @ (target - p0)).max())
+        np.testing.assert_allclose(grad[free], 0.0, atol=scale)
+        assert np.all(grad[up] <= scale) and np.all(grad[down] >= -scale)
+        at_bound += bool(np.any(up | down))
+    assert at_bound >= 5, "the check must include steps stopped by a joint limit"
+
+
+def test_ik_takes_the_position_step_near_and_mink_far(ur_cfg, ur_arm) -> None:
+    """Without orientation a near target is solved by the position step, a far one by mink's frame task; both converge."""
+    ik = IKRetargeter(ur_cfg)
+    calls = []
+    step = ik._position_step
+    ik._position_step = lambda p: calls.append(1) or step(p)
+    home = ik.ee_position(ik.home)
+    for offset, near in (([0.02, -0.01, -0.02], True), ([0.15, -0.1, -0.2], False)):
+        calls.clear()
+        ik.reset()
+        target = home + offset
+        q = ik.solve(target)
+        assert bool(calls) == near, offset
+        assert ik.last_error < ik.tolerance
+        assert np.linalg.norm(ur_arm.fk_pose(q)[:3, 3] - target) < 1e-3
+
+
+def test_ik_recovers_from_large_jumps(ur_cfg) -> None:
+    """Warm solves after random jumps across the workspace box stay on target (a position step alone folds the arm here)."""
+    ik = IKRetargeter(ur_cfg)
+    lo, hi = np.array(ur_cfg.retarget.workspace_min), np.array(ur_cfg.retarget.workspace_max)
+    rng = np.random.default_rng(0)
+    p, errs = (lo + hi) / 2, []
+    ik.solve(p)
+    for _ in range(400):
+        p = np.clip(p + rng.normal(size=3) * 0.3, lo, hi)
+        ik.solve(p)
+        errs.append(ik.last_error)
+    assert np.mean(errs) < 0.01, f"mean error after a jump {1000 * np.mean(errs):.1f} mm"
+
+
 def test_every_shipped_robot_config_builds_its_retargeter() -> None:
     from robots.config import available_robots
 
