@@ -78,7 +78,7 @@ class Pipeline:
     last_sample: tuple | None = None  #: (robot time sampled, forecast wrist in the torso frame: 3 floats) of this tick
     _traj: Trajectory | None = None
     _frames: dict = field(default_factory=dict)  #: frame index -> (joints, wrist keypoint) of the followed forecast
-    _steps: dict = field(default_factory=dict)  #: frame index k -> joints of frame k + 1 minus those of frame k
+    _steps: dict = field(default_factory=dict)  #: frame index k -> (joints, joint step, wrist, wrist step) from frame k to k + 1
     _shown: np.ndarray | None = None  #: joint target of the previous tick
     _offset: np.ndarray | None = None  #: joint step from the new forecast to what was shown at the switch
     _offset_t: float = 0.0
@@ -94,12 +94,14 @@ class Pipeline:
             got = self._frames[k] = (self.retargeter.retarget(arm, self.side), arm["wrist"].tolist())
         return got
 
-    def _step_to(self, k: int) -> np.ndarray:
-        """Joint step from frame ``k`` to ``k + 1`` of the followed forecast (computed once per pair, not per tick)."""
-        d = self._steps.get(k)
-        if d is None:
-            d = self._steps[k] = self._frame(self._traj, k + 1)[0] - self._frame(self._traj, k)[0]
-        return d
+    def _segment(self, k: int) -> tuple:
+        """(joints, joint step, wrist, wrist step) from frame ``k`` to ``k + 1`` of the followed forecast, once per pair."""
+        seg = self._steps.get(k)
+        if seg is None:
+            q0, w0 = self._frame(self._traj, k)
+            q1, w1 = self._frame(self._traj, k + 1)
+            seg = self._steps[k] = (q0, q1 - q0, w0, [b - a for a, b in zip(w0, w1)])
+        return seg
 
     def target(self, now: float) -> np.ndarray | None:
         """Joint target for the instant this tick's command lands (now + lead), or None before any forecast."""
@@ -112,11 +114,12 @@ class Pipeline:
         switched = traj is not self._traj
         if switched:
             self._traj, self._frames, self._steps = traj, {}, {}
-        q, wrist = self._frame(traj, k)
         if a > 0.0:
-            w1 = self._frame(traj, k + 1)[1]
-            q = q + a * self._step_to(k)
-            wrist = [w + a * (v - w) for w, v in zip(wrist, w1)]
+            q, dq, w, dw = self._segment(k)
+            q = q + a * dq
+            wrist = [w[0] + a * dw[0], w[1] + a * dw[1], w[2] + a * dw[2]]
+        else:
+            q, wrist = self._frame(traj, k)
         if self.smooth_s > 0:
             if switched:
                 self._offset = None if self._shown is None or len(traj.frames) == 1 else self._shown - q

@@ -194,6 +194,7 @@ class Scorer:
             ref_ee = self.fk(q_ref) if (q_ref is not None and self.fk is not None) else None
             floor = self.floor_ee(t) if self.floor_ee is not None else None
             ees = np.full((len(ring.names), 3), np.nan)  #: this tick's end effectors, for ``kept``
+            truth = (math.nan, None)  #: (sampled instant, true wrist there): pipelines with one lead sample one instant
             for p, name in enumerate(ring.names):
                 s = self.scores[name]
                 ee = self.fk(ring.q[i, p]) if self.fk is not None else None
@@ -203,9 +204,9 @@ class Scorer:
                     continue
                 s.first_scored = t if s.first_scored is None else s.first_scored
                 s.last_scored = t
-                q = ring.q[i, p]
-                s.joint_sum_sq += float(((q - q_ref) ** 2).sum())
-                s.joint_n += len(q)
+                d = ring.q[i, p] - q_ref
+                s.joint_sum_sq += float(d @ d)
+                s.joint_n += len(d)
                 if ref_ee is not None:
                     mm = _norm(ee - ref_ee) * 1000.0
                     s.ee.add1(mm)
@@ -214,9 +215,11 @@ class Scorer:
                     w[1] += 1
                 if floor is not None and ee is not None:
                     s.vs_floor.add1(_norm(ee - floor) * 1000.0)
-                ts = ring.t_sample[i, p]
-                if np.isfinite(ts):
-                    w = self.true_wrist(ts)
+                ts = float(ring.t_sample[i, p])
+                if math.isfinite(ts):
+                    if ts != truth[0]:
+                        truth = (ts, self.true_wrist(ts))
+                    w = truth[1]
                     if w is not None:
                         s.forecast.add1(_norm(ring.wrist[i, p] - w) * 1000.0)
             if self.kept is not None:
