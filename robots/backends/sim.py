@@ -72,6 +72,11 @@ class SimRobot(RobotBase):
         self._qadr, self._dadr = self.arm.addresses(self._idx)
         # Read through slices where the joints are contiguous (every shipped arm): a slice's copy is cheaper than a gather.
         self._qat, self._dat, self._cat = _as_slice(self._qadr), _as_slice(self._dadr), _as_slice(self._idx)
+        # Views of the arm's joint positions and targets in its MjData (which lives as long as the arm; reset
+        # writes into it), for the group's per-tick reads and writes; None where the joints are not contiguous.
+        data = self.arm.data
+        self._q_view = data.qpos[self._qat] if isinstance(self._qat, slice) else None
+        self._ctrl_view = data.ctrl[self._cat] if isinstance(self._cat, slice) else None
         self._lower = np.asarray(config.lower_limits, dtype=float)
         self._upper = np.asarray(config.upper_limits, dtype=float)
         self._lower_ok, self._upper_ok = self._lower - LIMIT_TOLERANCE, self._upper + LIMIT_TOLERANCE
@@ -211,7 +216,8 @@ class SimRobotGroup(RobotGroup):
     def read_positions(self, out: np.ndarray) -> None:
         for k, r in enumerate(self.robots):
             r._advance()
-            out[k] = r.arm.data.qpos[r._qat]
+            q = r._q_view
+            out[k] = r.arm.data.qpos[r._qat] if q is None else q
 
     def command(self, cmds: np.ndarray) -> None:
         cmds = np.asarray(cmds, dtype=float)
@@ -242,7 +248,11 @@ class SimRobotGroup(RobotGroup):
                 r._advance()
         for k, r in enumerate(rs):
             if tau is not None:
-                r.arm.data.ctrl[r._cat] = cmds[k]
+                c = r._ctrl_view
+                if c is None:
+                    r.arm.data.ctrl[r._cat] = cmds[k]
+                else:
+                    c[:] = cmds[k]
             if not r.realtime:
                 r.arm.step_until(r.arm.data.time + r._period)
 
