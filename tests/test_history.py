@@ -91,3 +91,30 @@ def test_the_window_is_resampled_once_per_change_and_shared_read_only():
     fresh = HistoryBuffer(rate_hz=25.0)
     feed(fresh, list(np.arange(9.0, 10.0, 1 / 30)) + [10.05])
     np.testing.assert_array_equal(fresh.window(20)[1], b)  # the same as resampling from scratch
+
+
+def test_a_shorter_window_is_the_tail_of_the_widest_one_value_for_value():
+    """Methods read windows of different lengths (50 and 51 frames): the history resamples the widest asked once
+    per frame and hands the others its tail, which must equal resampling them alone, bit for bit (gaps,
+    irregular arrival and one-frame windows included)."""
+    rng = np.random.default_rng(0)
+    checks = 0
+    for _ in range(200):
+        shared, alone = HistoryBuffer(rate_hz=25.0), HistoryBuffer(rate_hz=25.0)
+        t = 0.0
+        for _ in range(int(rng.integers(1, 120))):
+            t += rng.uniform(0.005, 0.06) if rng.random() > 0.03 else rng.uniform(0.35, 0.5)  # some gaps
+            kp = rng.normal(size=(6, 3))
+            shared.add(t, kp)
+            alone.add(t, kp)
+            if rng.random() < 0.3:
+                short, wide = sorted(int(f) for f in rng.integers(1, 80, size=2))
+                shared.window(wide)
+                got = shared.window(short)
+                alone._window, alone._widest = None, 0  # resample from scratch, at this length only
+                want = alone.window(short)
+                assert got[0] == want[0] and got[1].shape == want[1].shape
+                np.testing.assert_array_equal(got[1], want[1])
+                assert not got[1].flags.writeable
+                checks += 1
+    assert checks > 500

@@ -55,7 +55,8 @@ class HistoryBuffer:
         self.late = 0
         self.restarts = 0
         self._version = 0  #: bumped whenever the kept frames change
-        self._window: tuple | None = None  #: (version, frames asked, result) of the last window()
+        self._window: tuple | None = None  #: (version, frames resampled, result) of the last window()
+        self._widest = 0  #: the most frames any caller has asked for: each new window is resampled that long once
 
     def add(self, t_capture: float, keypoints: np.ndarray) -> bool:
         """Add a frame; True if it is now part of the history. Refusals are counted (see the module doc)."""
@@ -139,14 +140,20 @@ class HistoryBuffer:
         """(time of the newest frame, (n, 6, 3) keypoints on the model-rate grid), n <= frames.
 
         The keypoints are read-only: until the next frame arrives every caller (one per method)
-        gets the same array, resampled once.
+        gets the same array, resampled once, at the widest window any caller has asked for; a
+        caller asking for fewer frames gets its tail (the grid runs back from the newest frame, so
+        the tail of a longer window is the shorter one, value for value).
         """
+        asked = frames
         with self.lock:
             if not self._t:
                 raise PoseError("no operator frames received yet")
             memo = self._window
-            if memo is not None and memo[0] == self._version and memo[1] == frames:
-                return memo[2]
+            # (one frame is the newest raw frame as it is; a longer grid interpolates onto it, an ulp apart)
+            if memo is not None and memo[0] == self._version and (memo[1] == asked or memo[1] > asked > 1):
+                return _tail(memo[2], asked)
+            if asked > 1:
+                self._widest = frames = max(asked, self._widest)
             version = self._version
             # only the frames the grid reaches back to, and one before it (the deque keeps seconds more)
             cutoff = self._t[-1] - (frames - 1) / self.rate_hz
@@ -175,4 +182,10 @@ class HistoryBuffer:
         result = (float(t[-1]), out)
         with self.lock:
             self._window = (version, frames, result)
-        return result
+        return _tail(result, asked)
+
+
+def _tail(window: tuple[float, np.ndarray], frames: int) -> tuple[float, np.ndarray]:
+    """A resampled window cut to its newest ``frames`` (itself where it is no longer)."""
+    t, kp = window
+    return window if len(kp) <= frames else (t, kp[len(kp) - frames:])
