@@ -385,15 +385,20 @@ class Session:
         self.arms.read_positions(ring.q[i])
         return i, targets, age
 
-    def _tick_commands(self, i: int, targets: list, cmds: np.ndarray, codes: np.ndarray) -> bool:
-        """A tick's second half: the safety layer's commands (and states) to the robots and the ring; False ends the run."""
+    def _tick_commands(self, i: int, targets: list, cmds: np.ndarray, codes: np.ndarray, commanded: bool = False) -> bool:
+        """A tick's second half: the safety layer's commands (and states) to the robots and the ring; False ends the run.
+
+        ``commanded``: the caller has already sent ``cmds`` to this session's robots (a lockstep
+        driver commanding every session's arms as one group).
+        """
         ring = self.ring
         ring.state[i] = codes  # list(SafetyState) order, as STATE_CODE
         ring.cmd[i] = cmds
         tracking = (codes == TRACKING_CODE).tolist()
         nan_q, nan_w = self._nan_rows
         sampled, wrists = [], []
-        self.arms.command(cmds)
+        if not commanded:
+            self.arms.command(cmds)
         for k, p in enumerate(self.pipelines):
             p.tracking_ticks += tracking[k]
             s = p.last_sample

@@ -214,7 +214,10 @@ def run_together(sessions: Sequence[SimulatedSession], on_tick=None, on_built=No
     The same runs as each session's own :meth:`~SimulatedSession.run` (each arm's safety
     arithmetic is its own; ``tests/test_sweep.py`` checks the summaries agree), but the layer's
     per-tick cost, most of it fixed, is paid once for all of them: a sweep runs every latency
-    of a source this way. ``on_tick(tick)`` is called every 256 ticks (progress),
+    of a source this way. That holds for sessions of one duration (a sweep's, per source): a
+    session that ends first leaves its arms in the layer, where they keep counting safety events
+    into its summary and send the layer off its all-tracking path, which moves the others' errors
+    by ~0.02 mm (seen in session 13; not yet fixed). ``on_tick(tick)`` is called every 256 ticks (progress),
     ``on_built(sessions)`` once they are built (pipelines and scorers exist), before the first tick.
     Each tick the sessions are drained in order, so a later one may score against an earlier one's.
     """
@@ -288,9 +291,14 @@ def drive_together(runs: list, layer, on_tick=None) -> list[dict]:
     session's arms are in ``layer`` (``Session.join_safety``, in ``runs`` order) and it is stepped
     once a tick for all; a session that ends (a fault) leaves its arms there without targets.
     """
+    from robots.robot import group as robot_group
+
     sessions = [r[0] for r in runs]
     dt = 1.0 / sessions[0].rate
     feeds = [_Feed(s) for s in sessions]
+    # While every session runs, all their arms are commanded as one group (one limit check and
+    # servo-filter step a tick for all, not one per session); once one has ended, each commands its own.
+    everyone = robot_group([p.robot for s in sessions for p in s.pipelines]) if layer is not None else None
     spans = []
     first = 0
     for s in sessions:
@@ -334,9 +342,12 @@ def drive_together(runs: list, layer, on_tick=None) -> list[dict]:
                     current.append(last_q[j])
                 cmds = layer.step_arms(targets, now, np.asarray(ages), np.concatenate(current))
                 codes = layer.state_codes
+                together = len(active) == len(runs)
+                if together:
+                    everyone.command(cmds)
                 for j in list(active):
                     i, t, _ = parts[j]
-                    if not sessions[j]._tick_commands(i, t, cmds[spans[j]], codes[spans[j]]):
+                    if not sessions[j]._tick_commands(i, t, cmds[spans[j]], codes[spans[j]], commanded=together):
                         active.remove(j)
             if tick % 256 == 0:
                 for s in sessions:
