@@ -216,8 +216,8 @@ def run_together(sessions: Sequence[SimulatedSession], on_tick=None, on_built=No
     per-tick cost, most of it fixed, is paid once for all of them: a sweep runs every latency
     of a source this way. That holds for sessions of one duration (a sweep's, per source): a
     session that ends first leaves its arms in the layer, where they keep counting safety events
-    into its summary and send the layer off its all-tracking path, which moves the others' errors
-    by ~0.02 mm (seen in session 13; not yet fixed). ``on_tick(tick)`` is called every 256 ticks (progress),
+    into its summary, and the others' errors then differ from their runs alone by ~0.02 mm
+    (seen in session 13, cause not traced yet). ``on_tick(tick)`` is called every 256 ticks (progress),
     ``on_built(sessions)`` once they are built (pipelines and scorers exist), before the first tick.
     Each tick the sessions are drained in order, so a later one may score against an earlier one's.
     """
