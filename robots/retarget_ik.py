@@ -240,11 +240,15 @@ class IKRetargeter:
             except mink.NoSolutionFound:
                 return None
         Jf, ef, _ = self.frame_task.compute_qp_residual(conf)
-        q = conf.data.qpos
+        return self._least_squares_step(Jf, ef)
+
+    def _least_squares_step(self, J: np.ndarray, e: np.ndarray) -> np.ndarray | None:
+        """argmin |J dq - e|^2 + w^2 |q + dq - home|^2 + damping |dq|^2 within the joint limits (DAQP); None if it fails."""
+        q = self.configuration.data.qpos
         w = self.posture_task.cost
-        H = Jf.T @ Jf
+        H = J.T @ J
         H.flat[:: len(q) + 1] += w * w + self.damping
-        c = w * w * (q - self.posture_task.target_q) - ef @ Jf  # posture: weighted Jacobian w*I, weighted error -w*(q - home)
+        c = w * w * (q - self.posture_task.target_q) - e @ J  # posture: weighted Jacobian w*I, weighted error -w*(q - home)
         # dq within gain * (limit - q), as ConfigurationLimit (an unlimited joint's limit is mjMAXVAL: no bound)
         lim = self.limits[0]
         x, _, exitflag, _ = daqp.solve(H, c, self._no_rows, lim.gain * (lim.upper - q), lim.gain * (lim.lower - q), self._sense)
@@ -259,17 +263,8 @@ class IKRetargeter:
         The same posture, damping and limit terms as :meth:`_step`, at a third of its cost.
         """
         d = self.configuration.data
-        J = self._jac
-        mujoco.mj_jacSite(self.model, d, J, None, self._site)
-        q = d.qpos
-        w = self.posture_task.cost
-        w2 = w * w
-        H = J.T @ J
-        H.flat[:: len(q) + 1] += w2 + self.damping
-        c = w2 * (q - self.posture_task.target_q) - (position - d.site_xpos[self._site]) @ J
-        lim = self.limits[0]
-        x, _, exitflag, _ = daqp.solve(H, c, self._no_rows, lim.gain * (lim.upper - q), lim.gain * (lim.lower - q), self._sense)
-        return x if exitflag > 0 else None
+        mujoco.mj_jacSite(self.model, d, self._jac, None, self._site)
+        return self._least_squares_step(self._jac, position - d.site_xpos[self._site])
 
     def retarget(self, keypoints: Mapping[str, object], side: str | None = None) -> np.ndarray:
         """Joint targets (rad, config joint order) for one arm's keypoints."""
