@@ -23,12 +23,18 @@ from stlie.errors import ConfigError, RobotError
 
 
 @functools.lru_cache(maxsize=None)
-def shared_model(name: str) -> mujoco.MjModel:
-    """The compiled model ``name``, one per process: every arm of that name simulates on it (read-only).
+def shared_model(name: str, timestep: float | None = None) -> mujoco.MjModel:
+    """The compiled model ``name`` (its physics step set to ``timestep`` s if given), one per process
+    and step: every arm of that name and step simulates on it (read-only).
 
     One copy in the cache instead of one per arm makes a sweep's hundred arms step ~15% faster.
     """
-    return load_model(name)
+    model = load_model(name)
+    if timestep is not None:
+        if not (math.isfinite(timestep) and timestep > 0):
+            raise ConfigError(f"{name}: physics timestep must be a positive number of seconds, got {timestep}")
+        model.opt.timestep = float(timestep)
+    return model
 
 
 def display_available() -> bool:
@@ -44,9 +50,12 @@ class MujocoArm:
     Joint order is actuator order (``joint_names``). All angles in rad, time in s.
     """
 
-    def __init__(self, model_name: str, ee_site: str = "ee_site") -> None:
+    def __init__(self, model_name: str, ee_site: str = "ee_site", timestep: float | None = None) -> None:
+        """``timestep``: physics step (s) instead of the model file's."""
         self.model_name = model_name
-        self.model = shared_model(model_name)  #: shared by every arm of this name: never modify it
+        if timestep is not None and timestep == self.file_timestep(model_name):
+            timestep = None  # the file's own: share its model
+        self.model = shared_model(model_name, timestep)  #: shared by every arm of this name and step: never modify it
         self.data = mujoco.MjData(self.model)
         self._dt = float(self.model.opt.timestep)
         self._fk_data = mujoco.MjData(self.model)  # scratch data: fk() never touches the simulation
@@ -93,6 +102,11 @@ class MujocoArm:
     @property
     def upper_limits(self) -> np.ndarray:
         return self._upper.copy()
+
+    @staticmethod
+    def file_timestep(model_name: str) -> float:
+        """The physics step (s) model ``model_name``'s file declares."""
+        return float(shared_model(model_name).opt.timestep)
 
     @property
     def timestep(self) -> float:

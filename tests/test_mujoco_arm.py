@@ -150,10 +150,14 @@ def test_tracks_200hz_stream_with_small_lag(name: str, start: list[float]) -> No
 
 
 def test_step_until_reaches_time() -> None:
-    arm = MujocoArm("so101")
-    assert arm.step_until(0.0123) == 12
+    arm = MujocoArm("so101", timestep=0.001)
+    assert arm.timestep == 0.001
+    assert arm.step_until(0.0123) == 12  # to the nearest step
     assert arm.time == pytest.approx(0.012)
     assert arm.step_until(0.005) == 0  # never backwards
+    coarse = MujocoArm("so101")  # the file's 2 ms
+    assert coarse.step_until(0.0123) == 6 and coarse.time == pytest.approx(0.012)
+    assert arm.model is not coarse.model and MujocoArm("so101").model is coarse.model  # one shared model per step
 
 
 @pytest.mark.parametrize("bad", [np.nan, 1e12])

@@ -57,6 +57,32 @@ def test_non_realtime_advances_one_period_per_command(ur_config) -> None:
         assert robot.sim_time == pytest.approx(10 / ur_config.control_rate_hz)  # reads do not advance
 
 
+@pytest.mark.parametrize("name", ["sim", "sim_so101", "ur5e", "ur5", "so101"])
+def test_physics_step_divides_the_control_period(name) -> None:
+    """Whole physics steps fill a command's period, each no longer than the model file's: no drift against the clock."""
+    cfg = load_robot_config(name)
+    robot = SimRobot(cfg, realtime=False)
+    period, dt, longest = 1.0 / cfg.control_rate_hz, robot.arm.timestep, robot.arm.file_timestep(cfg.model)
+    steps = round(period / dt)
+    assert period / dt == pytest.approx(steps, abs=1e-9)
+    assert dt <= longest + 1e-15
+    assert steps == 1 or period / (steps - 1) > longest  # the fewest steps: one fewer would be too long
+    with robot:
+        for k in range(1, 1001):
+            robot.command_positions(np.array(cfg.home))
+        assert robot.sim_time == pytest.approx(1000 * period, abs=1e-9)
+
+
+def test_physics_step_is_the_longest_that_divides() -> None:
+    from robots.backends.sim import physics_step
+
+    assert physics_step(0.002, 0.002) == 0.002
+    assert physics_step(0.005, 0.002) == pytest.approx(0.005 / 3)
+    assert physics_step(0.008, 0.002) == pytest.approx(0.002)
+    assert physics_step(0.001, 0.002) == 0.001  # a step longer than the period: one step
+    assert physics_step(0.01, 0.003) == pytest.approx(0.0025)
+
+
 def test_realtime_follows_the_clock(ur_config) -> None:
     clock = FakeClock()
     with SimRobot(ur_config, realtime=True, clock=clock) as robot:

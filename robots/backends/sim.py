@@ -24,6 +24,15 @@ from stlie.errors import ConfigError, RobotError, SafetyError
 LIMIT_TOLERANCE = 1e-9
 
 
+def physics_step(period: float, longest: float) -> float:
+    """The longest physics step (s) no longer than ``longest`` that divides the control ``period`` into whole steps.
+
+    A non-real-time arm advances one period per command, so a step that does not divide it
+    would drift against the clock (2 ms steps on a 5 ms period: a millisecond a command).
+    """
+    return period / max(1, math.ceil(period / longest - 1e-9))
+
+
 def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
     """``idx`` as the equal slice where it is a contiguous ascending run, else unchanged."""
     if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
@@ -60,7 +69,11 @@ class SimRobot(RobotBase):
         self.realtime = bool(realtime)
         self._clock = clock
         self._want_viewer = viewer
-        self.arm = MujocoArm(model or config.model, ee_site=config.retarget.ee_site)
+        name = model or config.model
+        # The model file's step is the longest it is stable and accurate at (2 ms for the shipped arms):
+        # shortened to divide the control period, one or a few steps a command.
+        longest = MujocoArm.file_timestep(name)
+        self.arm = MujocoArm(name, ee_site=config.retarget.ee_site, timestep=physics_step(1.0 / config.control_rate_hz, longest))
         model_joints = self.arm.joint_names
         missing = [j for j in config.joint_names if j not in model_joints]
         if missing:

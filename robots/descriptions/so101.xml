@@ -9,11 +9,13 @@
   damping 0.60, frictionloss 0.052 and armature 0.028. The position servos are
   idealised (no torque limit) and tuned to about 20 ms of lag on a ramp.
   ee_site is the published "gripperframe" (between the jaws).
-  Arm geoms collide with the floor but not with each other.
+  Arm geoms collide with the floor but not with each other. The 2 ms physics
+  step is the longest a simulated arm takes (SimRobot shortens it to divide its
+  control period); the servos (~100 rad/s) make omega * dt ~ 0.2 there.
 -->
 <mujoco model="so101">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.001" integrator="implicitfast" gravity="0 0 -9.81"/>
+  <option timestep="0.002" integrator="implicitfast" gravity="0 0 -9.81"/>
 
   <default>
     <default class="arm">

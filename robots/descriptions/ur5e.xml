@@ -11,11 +11,13 @@
   inertia reflected through the ~101:1 gearboxes (I_m * N^2).
   The position servos are idealised (no torque limit): about 100 rad/s
   bandwidth, critically damped, i.e. roughly 20 ms of lag on a ramp.
-  Arm geoms collide with the floor but not with each other.
+  Arm geoms collide with the floor but not with each other. The 2 ms physics
+  step is the longest a simulated arm takes (SimRobot shortens it to divide its
+  control period); the servos (~100 rad/s) make omega * dt ~ 0.2 there.
 -->
 <mujoco model="ur5e">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.001" integrator="implicitfast" gravity="0 0 -9.81"/>
+  <option timestep="0.002" integrator="implicitfast" gravity="0 0 -9.81"/>
 
   <default>
     <default class="arm">
