@@ -254,6 +254,46 @@ def test_a_sweep_is_deterministic_for_a_seed_in_one_or_two_processes():
     assert one["methods"]["constant_velocity"]["ee_rms_mm"] != other["methods"]["constant_velocity"]["ee_rms_mm"]
 
 
+def test_forecasts_computed_beforehand_in_shares_are_the_ones_the_runs_ask_for(monkeypatch):
+    """A source split over two workers has its forecasts computed once, in two disjoint shares; runs at
+    latencies where the jitter is never clipped at zero then compute none themselves, and score the same."""
+    from stlie.evaluation import robot_sweep as rs
+    from stlie.runtime.predictor_runner import LocalForecaster
+
+    computed = []
+    real = LocalForecaster.forecast
+
+    def counted(self, kp, horizon, t_last=None):
+        computed.append(self.name)
+        return real(self, kp, horizon, t_last)
+
+    monkeypatch.setattr(LocalForecaster, "forecast", counted)
+    spec = rs.SweepSpec(latencies_ms=[300.0, 600.0], methods=["none", "constant_velocity"], duration_s=4.0, jitter_s=0.02, loss=0.05)
+    methods = ["none", "constant_velocity", "oracle"]
+    def windows(store):
+        return {key for key in store if key[0] != "longest" and key[0] != "keypoints"}
+
+    whole = windows(rs.forecast_share(spec, methods, None, 0, 1))
+    computed.clear()
+    shares = [rs.forecast_share(spec, methods, None, k, 2) for k in range(2)]
+    union = windows(shares[0]) | windows(shares[1])
+    assert union == whole
+    # split: each share computes part (a window is in both only where its values repeat, as in the pre-roll's held pose)
+    assert all(len(windows(share)) < 0.8 * len(whole) for share in shares)
+    assert len(computed) == len(windows(shares[0])) + len(windows(shares[1]))  # each once in its share
+    store = {**shares[0], **shares[1]}
+    computed.clear()
+    rs._CACHE.clear()
+    found = rs.run_points(spec, methods, 0, None, [(lat, methods) for lat in spec.latencies_ms], None, forecasts=store)
+    assert computed == []
+    rs._CACHE.clear()
+    own = rs.run_points(spec, methods, 0, None, [(lat, methods) for lat in spec.latencies_ms], None)
+    assert len(union) - 2 * len(methods) <= len(computed) <= len(union)  # the windows the runs ask for (a frame's worth more)
+    for lat in spec.latencies_ms:
+        for m in methods:
+            assert _without_wall_times(found["points"][lat]["methods"][m]) == _without_wall_times(own["points"][lat]["methods"][m])
+
+
 def test_lockstep_groups_split_only_the_leftover_latencies_by_method():
     from stlie.evaluation.robot_sweep import sweep_groups
 

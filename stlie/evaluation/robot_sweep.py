@@ -138,19 +138,22 @@ _PROGRESS = None  #: per worker process: a queue for (points done) progress, set
 
 
 def run_points(spec: SweepSpec, methods: list[str], src: int, source: str | None, points: list[tuple[float, list[str]]],
-               series_latency: float | None, progress=None) -> dict:
+               series_latency: float | None, forecasts: dict | None = None, progress=None) -> dict:
     """Each (latency, its methods) of ``points`` on one source, in lockstep with the source's floor arm.
 
     Returns ``{"name", "duration_s", "floor": the floor run's summary, "points": latency -> the
     methods' summaries}``. ``series_latency`` (one of them, run with every method, or None) also keeps
     its hand paths and joints for the figures. ``progress(points)`` is told the share of the points
     done, now and then. ``methods`` is the sweep's list, the order of the series' paths.
+    ``forecasts``: the source's forecasts computed beforehand (:func:`forecast_share`), for these runs to find.
     """
     from stlie.runtime.simulated import SimulatedSession, run_together
 
     if src not in _CACHE:
         _CACHE.clear()
         _CACHE[src] = {}
+    if forecasts:
+        _CACHE[src].update(forecasts)
     floor = floor_session(spec, source)
     duration = floor.opts.duration  # cut to the recording
     reference = floor.reference()
@@ -168,18 +171,16 @@ def run_points(spec: SweepSpec, methods: list[str], src: int, source: str | None
         def on_tick(tick: int) -> None:
             progress(weight * min(tick / ticks, 1.0))
 
-    # The longest horizon any of them will ask for: the longest latency, 3 sigma of jitter, two frame
-    # intervals of age. Computed at it from the first request on, each window's forecast serves every
-    # latency (the shorter ones ask first in lockstep); a longer request still recomputes.
-    reach_s = max(latencies_ms) / 1000.0 + 3.0 * spec.jitter_s + 2.0 / spec.source_rate
+    # Computed at the longest horizon any of them asks for from the first request on, each window's
+    # forecast serves every latency (the shorter ones ask first in lockstep); a longer request still recomputes.
+    reach_s = forecast_reach(spec, latencies_ms)
 
     def hook(sessions_built):  # the floor session's scorer exists once it is built
         path = FloorPath(floor, floor.rate)
         for s in sessions_built[1:]:
             s.scorer.floor_ee = path
             for p in s.pipelines:
-                r = p.runner
-                r.forecaster.expect(min(math.ceil((reach_s + r.lead_s + r.margin_s) * r.rate), r.forecaster.max_horizon))
+                p.runner.forecaster.expect_reach(p.runner, reach_s)
 
     summaries = run_together([floor] + sessions, on_tick, on_built=hook)
     out = {"name": floor.rec.name, "duration_s": duration, "floor": summaries[0]["floor"], "points": {}}
@@ -195,18 +196,77 @@ def run_points(spec: SweepSpec, methods: list[str], src: int, source: str | None
     return out
 
 
+def forecast_reach(spec: SweepSpec, latencies_ms: list[float]) -> float:
+    """How old (s) the newest frame is at most when a run at one of ``latencies_ms`` forecasts:
+    the longest latency, 3 sigma of jitter, two frame intervals of age."""
+    return max(latencies_ms) / 1000.0 + 3.0 * spec.jitter_s + 2.0 / spec.source_rate
+
+
+def forecast_share(spec: SweepSpec, methods: list[str], source: str | None, share: int, shares: int, progress=None) -> dict:
+    """Share ``share`` of ``shares`` of a source's forecasts, every method's, for the sweep's groups of that source to share.
+
+    Played at the sweep's longest latency: where the jitter is never clipped at zero the arrival
+    order, so every window, is the same at every latency.
+    """
+    from stlie.runtime.simulated import SimulatedSession, precompute_forecasts
+
+    session = SimulatedSession(_options(spec, source, max(spec.latencies_ms) / 1000.0, spec.duration_s), methods=methods,
+                               forecast_cache={})
+    ahead = (max(spec.latencies_ms) - min(spec.latencies_ms)) / 1000.0
+    return precompute_forecasts(session, forecast_reach(spec, spec.latencies_ms), share, shares, ahead, on_frame=progress)
+
+
 def _weight(points: list[tuple[float, list[str]]], methods: list[str]) -> float:
     """How many whole (every method) latency points ``points`` make, for the progress bar."""
     return sum(len(at) for _, at in points) / len(methods)
 
 
-def _points_task(args):
-    task_id = args[0]
+#: the share of a source's latency points its forecasts count for in the progress bar (about their share of the time)
+_SHARE_PROGRESS = 0.1
+
+
+def _task(args):
+    """In a worker: ``fn(*fn_args, progress=...)``, its progress sent to the parent as (task id, ``scale`` * reported)."""
+    task_id, fn, fn_args, scale = args
     report = None
     if _PROGRESS is not None:
-        def report(points: float) -> None:
-            _PROGRESS.put((task_id, points))
-    return run_points(*args[1:], progress=report)
+        def report(done: float) -> None:
+            _PROGRESS.put((task_id, scale * done))
+    return fn(*fn_args, progress=report)
+
+
+class _Runner:
+    """Calls (fn, args, progress scale, progress when done) run on a worker pool (``pool``) or here, results in order.
+
+    Call ``k`` of a run reports ``scale * done`` to ``advance(first + k, ...)`` as it goes, and its
+    full share when it ends.
+    """
+
+    def __init__(self, advance):
+        self.advance = advance
+        self.pool = self.queue = None
+        self.first = 0  #: the progress slot of the next run's first call
+
+    def run(self, calls: list) -> list:
+        ids = list(range(self.first, self.first + len(calls)))
+        self.first += len(calls)
+        if self.pool is None:
+            out = []
+            for k, (fn, args, scale, total) in zip(ids, calls):
+                out.append(fn(*args, progress=lambda done, k=k, scale=scale: self.advance(k, scale * done)))
+                self.advance(k, total)
+            return out
+        pending = {k: self.pool.apply_async(_task, ((k, fn, args, scale),)) for k, (fn, args, scale, _) in zip(ids, calls)}
+        out = {}
+        while pending:
+            try:
+                self.advance(*self.queue.get(timeout=0.2))
+            except Exception:  # queue.Empty: nothing reported in the last 0.2 s
+                pass
+            for k in [k for k, r in pending.items() if r.ready()]:
+                out[k] = pending.pop(k).get()
+                self.advance(k, calls[k - ids[0]][3])
+        return [out[k] for k in ids]
 
 
 def sweep_groups(latencies: list[float], methods: list[str], groups: int, whole: float | None = None) -> list[list[tuple[float, list[str]]]]:
@@ -277,17 +337,21 @@ def run_sweep(spec: SweepSpec, progress: bool = True) -> dict:
         lat_series = min(spec.latencies_ms, key=lambda x: abs(x - 200.0))
     t0 = time.perf_counter()
     workers = max(1, int(spec.workers))
-    bar = _bar(len(spec.sources) * len(spec.latencies_ms), progress)
     prepared: dict[int, dict] = {}
     points: dict[tuple[int, float], dict] = {}
     # Lockstep groups: every latency of a source in one group with its floor arm (one safety step
     # a tick for all of them), split only as far as it takes to keep every worker busy.
     per_source = -(-workers // len(spec.sources))
-    tasks = [(k, spec, methods, i, s, group, lat_series if i == 0 else None)
-             for k, (i, s, group) in enumerate((i, s, g) for i, s in enumerate(spec.sources)
-                                               for g in sweep_groups(spec.latencies_ms, methods, per_source, lat_series))]
-    workers = min(workers, len(tasks))  # a worker per lockstep group at most: more would only wait
-    shown = [0.0] * len(tasks)
+    groups = [(i, s, g) for i, s in enumerate(spec.sources) for g in sweep_groups(spec.latencies_ms, methods, per_source, lat_series)]
+    # A source split over several groups has its forecasts computed first, a share by each of as
+    # many workers, and handed to every group of it: else each group would compute all of them.
+    split = {i: n for i in range(len(spec.sources)) if (n := sum(g[0] == i for g in groups)) > 1}
+    share_weight = {i: _SHARE_PROGRESS * len(spec.latencies_ms) / n for i, n in split.items()}
+    shares = [(i, s, k, split[i]) for i, s in enumerate(spec.sources) if i in split for k in range(split[i])]
+    share_calls = [(forecast_share, (spec, methods, s, k, n), share_weight[i], share_weight[i]) for i, s, k, n in shares]
+    workers = min(workers, len(groups))  # a worker per lockstep group at most: more would only wait
+    bar = _bar(len(spec.sources) * len(spec.latencies_ms) + sum(c[3] for c in share_calls), progress)
+    shown = [0.0] * (len(share_calls) + len(groups))
 
     def advance(k: int, points_done: float) -> None:
         if points_done > shown[k]:
@@ -296,28 +360,19 @@ def run_sweep(spec: SweepSpec, progress: bool = True) -> dict:
 
     pool = None
     try:
-        done = []
+        runner = _Runner(advance)
         if workers > 1:
             import multiprocessing as mp
 
             ctx = mp.get_context("spawn")
-            queue = ctx.Queue()
-            pool = ctx.Pool(workers, initializer=_worker_init, initargs=(queue,))
-            pending = [(task[0], task[3], pool.apply_async(_points_task, (task,))) for task in tasks]
-            while pending:
-                try:
-                    advance(*queue.get(timeout=0.2))
-                except Exception:  # queue.Empty: nothing reported in the last 0.2 s
-                    pass
-                for entry in [e for e in pending if e[2].ready()]:
-                    pending.remove(entry)
-                    done.append((entry[0], entry[1], entry[2].get()))
-        else:
-            for task in tasks:
-                k = task[0]
-                done.append((k, task[3], run_points(*task[1:], progress=lambda pts, k=k: advance(k, pts))))
-        for k, i, out in sorted(done, key=lambda d: d[0]):
-            advance(k, _weight(tasks[k][5], methods))
+            runner.queue = ctx.Queue()
+            pool = runner.pool = ctx.Pool(workers, initializer=_worker_init, initargs=(runner.queue,))
+        stores: dict[int, dict] = {}
+        for (i, *_), store in zip(shares, runner.run(share_calls)):
+            stores.setdefault(i, {}).update(store)
+        group_calls = [(run_points, (spec, methods, i, s, group, lat_series if i == 0 else None, stores.get(i)), 1.0,
+                        _weight(group, methods)) for i, s, group in groups]
+        for (i, _, _), out in zip(groups, runner.run(group_calls)):
             prepared.setdefault(i, out)  # every group of a source runs the same floor: the first one's
             for lat, r in out["points"].items():  # a latency split between groups: its methods from each
                 have = points.setdefault((i, lat), {"methods": {}, "fault": None})

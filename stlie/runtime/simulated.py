@@ -23,6 +23,8 @@ Deterministic for a seed, and faster than real time.
 
 from __future__ import annotations
 
+import hashlib
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -31,6 +33,7 @@ from robots.backends.sim import SimRobot
 from stlie.runtime.control_loop import LoopTiming
 from stlie.features import arm_lie_to_torso_keypoints
 from stlie.runtime.pipeline import FixedRunner, recording_trajectory
+from stlie.errors import PoseError
 from stlie.runtime.session import RunOptions, Session
 
 
@@ -52,7 +55,9 @@ class CachedForecaster:
     The link noise depends on the seed only, so those runs see the same windows; only the
     horizon differs. Valid because every registered method's ``h``-frame forecast is the first
     ``h`` frames of a longer one (``tests/test_sweep.py`` checks it); a request longer than
-    the stored forecast recomputes and replaces it.
+    the stored forecast recomputes and replaces it. A window is keyed by a digest of its
+    values, so a store can be filled in another process (:func:`precompute_forecasts`) and
+    handed over.
     """
 
     def __init__(self, forecaster, store: dict):
@@ -63,7 +68,8 @@ class CachedForecaster:
         self._served: tuple | None = None  #: (frames returned last, their store key)
 
     def forecast(self, kp: np.ndarray, horizon: int, t_last: float | None = None):
-        key = (self.name, kp.shape, kp.tobytes(), t_last if getattr(self.predictor, "needs_time", False) else None)
+        key = (self.name, kp.shape, hashlib.sha1(np.ascontiguousarray(kp)).digest(),
+               t_last if getattr(self.predictor, "needs_time", False) else None)
         got = self.store.get(key)
         if got is None or not self._covers(got, horizon):
             # At the longest horizon asked so far: runs at longer latencies, stepped in lockstep with
@@ -84,6 +90,10 @@ class CachedForecaster:
         """
         key = ("longest", self.name)
         self.store[key] = max(int(horizon), self.store.get(key, 0))
+
+    def expect_reach(self, runner, reach_s: float) -> None:
+        """:meth:`expect` the horizon ``runner`` asks for when its newest frame is ``reach_s`` old (latency, jitter, age)."""
+        self.expect(min(math.ceil((reach_s + runner.lead_s + runner.margin_s) * runner.rate), self.max_horizon))
 
     def keypoints(self, frames: np.ndarray, lengths: np.ndarray) -> np.ndarray:
         """Torso keypoints of ``frames``; for the forecast just served, converted once per stored forecast and sliced."""
@@ -282,6 +292,53 @@ class _Feed:
                 for p in session.pipelines:
                     p.runner.step()
                 set_now(now)
+
+
+def precompute_forecasts(session: SimulatedSession, reach_s: float, share: int = 0, shares: int = 1, ahead_s: float = 0.0,
+                         on_frame=None) -> dict:
+    """Fill ``session``'s forecast cache (``forecast_cache``) without driving an arm; returns the cache.
+
+    The session's recording goes through its link model into its history, as :func:`drive` plays
+    it, and every method forecasts each ``shares``-th window received (from the ``share``-th) at
+    the horizon a run ``reach_s`` behind asks for, frames and keypoints, as a run's requests would
+    store them. Runs at other latencies with the same seed find them there (a window they see
+    differently, e.g. reordered at a delay where the jitter is clipped at zero, is computed when
+    asked), so the processes a sweep splits one source over compute each forecast once between
+    them instead of each computing all of them. ``ahead_s``: how much earlier than this session's
+    link the fastest run's delivers every frame (what arrives here after that run's end plus
+    ``ahead_s`` no run sees). ``on_frame(fraction)`` is told the share played, now and then.
+    """
+    if session.forecast_cache is None:
+        raise ValueError("precompute_forecasts needs a session with a forecast_cache to fill")
+    session.start = 0.5 + session.opts.preroll_s  # as build() sets it
+    session.pipelines = [session._pipeline(m, m, None) for m in session.methods]
+    runners = [p.runner for p in session.pipelines]
+    for r in runners:
+        r.forecaster.expect_reach(r, reach_s)
+    feed = _Feed(session)
+    until = session.start + session.opts.duration + 2.0 / session.rate + ahead_s  # a run's last tick comes one period after its duration
+    received = 0
+    for n, i in enumerate(feed.order):
+        if feed.arrival[i] > until:
+            break
+        session.set_now(float(feed.arrival[i]))  # the history refuses frames stamped after its clock
+        if not session.receive(float(feed.capture[i]), feed.poses[i], float(feed.arrival[i])):
+            continue
+        received += 1
+        if (received - 1) % shares != share:
+            continue
+        for r in runners:
+            try:
+                t_last, kp = session.history.window(r.max_window)
+            except PoseError:
+                break  # too few frames yet
+            c = r.forecaster
+            frames, lengths, _, _ = c.forecast(kp, min(c.store[("longest", c.name)], c.max_horizon), t_last)
+            if frames is not None:
+                c.keypoints(frames, lengths)
+        if on_frame is not None and n % 256 == 0:
+            on_frame(n / len(feed.order))
+    return session.forecast_cache
 
 
 def drive_together(runs: list, layer, on_tick=None) -> list[dict]:
