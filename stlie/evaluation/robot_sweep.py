@@ -14,7 +14,6 @@ error a method removes (1 = all of it, 0 = none, negative = it makes things wors
 
 from __future__ import annotations
 
-import math
 import os
 import time
 from dataclasses import dataclass, field
