@@ -220,7 +220,7 @@ def _weight(points: list[tuple[float, list[str]]], methods: list[str]) -> float:
     return sum(len(at) for _, at in points) / len(methods)
 
 
-#: the share of a source's latency points its forecasts count for in the progress bar (about their share of the time)
+#: the part of a source's progress its forecasts computed beforehand count for (about their share of the time)
 _SHARE_PROGRESS = 0.1
 
 
@@ -349,7 +349,7 @@ def run_sweep(spec: SweepSpec, progress: bool = True) -> dict:
     shares = [(i, s, k, split[i]) for i, s in enumerate(spec.sources) if i in split for k in range(split[i])]
     share_calls = [(forecast_share, (spec, methods, s, k, n), share_weight[i], share_weight[i]) for i, s, k, n in shares]
     workers = min(workers, len(groups))  # a worker per lockstep group at most: more would only wait
-    bar = _bar(len(spec.sources) * len(spec.latencies_ms) + sum(c[3] for c in share_calls), progress)
+    bar = _bar(len(spec.sources) * len(spec.latencies_ms), progress)
     shown = [0.0] * (len(share_calls) + len(groups))
 
     def advance(k: int, points_done: float) -> None:
@@ -369,8 +369,9 @@ def run_sweep(spec: SweepSpec, progress: bool = True) -> dict:
         stores: dict[int, dict] = {}
         for (i, *_), store in zip(shares, runner.run(share_calls)):
             stores.setdefault(i, {}).update(store)
-        group_calls = [(run_points, (spec, methods, i, s, group, lat_series if i == 0 else None, stores.get(i)), 1.0,
-                        _weight(group, methods)) for i, s, group in groups]
+        rest = {i: 1.0 - _SHARE_PROGRESS if i in split else 1.0 for i in range(len(spec.sources))}  # of the source's progress
+        group_calls = [(run_points, (spec, methods, i, s, group, lat_series if i == 0 else None, stores.get(i)), rest[i],
+                        rest[i] * _weight(group, methods)) for i, s, group in groups]
         for (i, _, _), out in zip(groups, runner.run(group_calls)):
             prepared.setdefault(i, out)  # every group of a source runs the same floor: the first one's
             for lat, r in out["points"].items():  # a latency split between groups: its methods from each
