@@ -320,16 +320,18 @@ def _without_wall_times(d):
     return d
 
 
-def test_sessions_run_in_lockstep_give_what_each_gives_alone(tmp_path):
+@pytest.mark.parametrize("durations", [(5.0, 5.0, 5.0), (3.0, 5.0, 4.0)])
+def test_sessions_run_in_lockstep_give_what_each_gives_alone(tmp_path, durations):
     """run_together steps one safety layer for the arms of several sessions (a sweep's latencies):
-    each session's summary, commands included, must be exactly its own run's."""
+    each session's summary, commands included, must be exactly its own run's, also where one ends
+    before the others (its arms then wait in the layer, and the others' go on commanded apart)."""
     from stlie.runtime.session import RunOptions
     from stlie.runtime.simulated import SimulatedSession, run_together
 
     def sessions(log_dir):
         out = []
         for k, (latency, loss) in enumerate([(0.05, 0.0), (0.3, 0.1), (0.6, 0.0)]):
-            opts = RunOptions(robot="ur5e", latency=latency, jitter=0.02, loss=loss, duration=5.0, seed=k, strict=False,
+            opts = RunOptions(robot="ur5e", latency=latency, jitter=0.02, loss=loss, duration=durations[k], seed=k, strict=False,
                               progress=False, log=str(log_dir / f"{k}.csv"))
             out.append(SimulatedSession(opts, methods=["none", "constant_velocity", "oracle"], floor=k == 1))
         return out

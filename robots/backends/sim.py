@@ -250,7 +250,9 @@ class SimRobotGroup(RobotGroup):
                 r._advance()  # the previous target acted until now
                 now = r.arm.data.time
                 if r._filtered is None or r._filtered.base is not F:
-                    F[k] = r.arm.qpos[r._idx]
+                    # the filter's state, from the arm where it starts, else from where the robot kept it
+                    # (its own array or another group's: the arm went on under another group for a while)
+                    F[k] = r.arm.qpos[r._idx] if r._filtered is None else r._filtered
                     r._filtered = F[k]  # a view: the robot's own filter state
                 a.append(1.0 - math.exp(-max(now - r._filtered_t, r._period) / tau))
                 r._filtered_t = now

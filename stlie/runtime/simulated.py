@@ -222,12 +222,11 @@ def run_together(sessions: Sequence[SimulatedSession], on_tick=None, on_built=No
     """Run several simulated sessions of one robot and clock in lockstep, every arm under one safety layer.
 
     The same runs as each session's own :meth:`~SimulatedSession.run` (each arm's safety
-    arithmetic is its own; ``tests/test_sweep.py`` checks the summaries agree), but the layer's
-    per-tick cost, most of it fixed, is paid once for all of them: a sweep runs every latency
-    of a source this way. That holds for sessions of one duration (a sweep's, per source): a
-    session that ends first leaves its arms in the layer, where they keep counting safety events
-    into its summary, and the others' errors then differ from their runs alone by ~0.02 mm
-    (seen in session 13, cause not traced yet). ``on_tick(tick)`` is called every 256 ticks (progress),
+    arithmetic is its own; ``tests/test_sweep.py`` checks the summaries and logs agree, for
+    sessions of different durations too), but the layer's per-tick cost, most of it fixed, is
+    paid once for all of them: a sweep runs every latency of a source this way. A session that
+    ends first is summarised then; its arms stay in the layer, untargeted, until the last one
+    ends. ``on_tick(tick)`` is called every 256 ticks (progress),
     ``on_built(sessions)`` once they are built (pipelines and scorers exist), before the first tick.
     Each tick the sessions are drained in order, so a later one may score against an earlier one's.
     """
@@ -362,6 +361,7 @@ def drive_together(runs: list, layer, on_tick=None) -> list[dict]:
         spans.append(slice(first, first + len(s.pipelines)))
         first += len(s.pipelines)
     active = list(range(len(runs)))
+    finished: set[int] = set()
     last_q = [None] * len(runs)
     try:
         for _, robots, _ in runs:
@@ -406,6 +406,8 @@ def drive_together(runs: list, layer, on_tick=None) -> list[dict]:
                     i, t, _ = parts[j]
                     if not sessions[j]._tick_commands(i, t, cmds[spans[j]], codes[spans[j]], commanded=together):
                         active.remove(j)
+                        _finish(sessions[j])  # now: its arms stay in the layer, whose events are no longer its own
+                        finished.add(j)
             if tick % 256 == 0:
                 for s in sessions:
                     s.consumer.drain()
@@ -413,15 +415,22 @@ def drive_together(runs: list, layer, on_tick=None) -> list[dict]:
                     on_tick(tick)
             tick += 1
     except BaseException as exc:
-        for s in sessions:
-            s.fault = s.fault or f"{type(exc).__name__}: {exc}"
+        for j, s in enumerate(sessions):
+            if j not in finished:
+                s.fault = s.fault or f"{type(exc).__name__}: {exc}"
         raise
     finally:
         for _, robots, _ in runs:
             for robot in robots:
                 robot.disconnect()
-        for s in sessions:
-            s.consumer.close()
-            s.summary = s._summary(s.timing)
-            s._render()
+        for j, s in enumerate(sessions):
+            if j not in finished:
+                _finish(s)
     return [s.summary for s in sessions]
+
+
+def _finish(session: Session) -> None:
+    """A run's end: the ticks drained into its scorer and log, its summary, its video."""
+    session.consumer.close()
+    session.summary = session._summary(session.timing)
+    session._render()
