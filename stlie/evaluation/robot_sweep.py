@@ -6,7 +6,9 @@ one :class:`~stlie.runtime.simulated.SimulatedSession` runs every method side by
 same received stream, scored against the reference and the floor arm. The floor and all the
 latencies of a source run in lockstep (``run_together``: one safety step a tick for every arm),
 in as many groups of latencies as it takes to keep the workers busy. Forecasts are shared
-between the latencies of one source (same seed: same windows, only the horizon differs).
+between the latencies of one source (same seed: same windows, only the horizon differs); a
+source split over several groups has them computed first, a share by each worker, and handed
+to every group.
 
 Efficiency = (none - method) / (none - floor) on end-effector RMS: the share of the latency
 error a method removes (1 = all of it, 0 = none, negative = it makes things worse).
