@@ -577,6 +577,11 @@ class SafetyLayer:
                 self._prev_box_dist[k] = d
                 continue
             self._counts[k, _C["workspace"]] += 1
+            slid = self._slide(k, cmd[k])
+            if slid is not None:
+                self._prev_box_dist[k] = self._box_dist(slid, k)
+                cmd[k] = slid
+                continue
             held = clamp_to_limits(brake(self._prev[k], self._vel[k], self.max_acceleration, self.dt), self.lower, self.upper)
             dh = self._box_dist(held, k)
             if dh <= self._prev_box_dist[k] + 1e-9:
@@ -585,6 +590,44 @@ class SafetyLayer:
             else:
                 cmd[k] = self._prev[k]  # even braking would leave the box: stop dead at the last safe command
         return cmd
+
+    def _slide(self, k: int, cmd: np.ndarray) -> np.ndarray | None:
+        """Arm ``k``'s refused step with its push through the box's faces taken out, or None where that does not help.
+
+        A step refused at a face is usually not aimed out of the box: the straight joint-space line to a target
+        inside it bulges out on the way. Holding there holds forever (each tick's step is refused again) while the
+        operator moves on. Instead the step's end-effector motion through each face the arm is at is cancelled
+        (least-norm in joint space, through a finite-difference Jacobian, with a 0.1 mm pull inward), the result
+        kept within the rate and joint limits, and accepted only if it obeys the same rule: no farther outside.
+        """
+        f = self._ees[k] if self._ees is not None else None
+        if f is None:
+            return None
+        prev = self._prev[k]
+        step = cmd - prev
+        p0 = np.asarray(f(prev), dtype=float)
+        h = 1e-5
+        jac = np.stack([(np.asarray(f(prev + h * e), dtype=float) - p0) / h for e in np.eye(self.n)], axis=1)  # (3, n)
+        move = jac @ step
+        lo, hi = self.workspace_min, self.workspace_max
+        near = 1e-3  # m: at a face
+        out = np.concatenate([(p0 >= hi - near) & (move > 0), (p0 <= lo + near) & (move < 0)])
+        if not _any(out):
+            return None
+        normals = np.concatenate([np.eye(3), -np.eye(3)])[out]  # outward, one row per face pushed through
+        a = normals @ jac
+        excess = a @ step + 1e-4  # what the step moves outward, plus the pull inward
+        slid = step - np.linalg.pinv(a) @ excess
+        # within the rate limits the refused step met (velocity, acceleration, one tick's step) and the joint limits
+        v, dt = self._vel[k], self.dt
+        lo_s = np.maximum.reduce([-self.max_velocity * dt, (v - self.max_acceleration * dt) * dt,
+                                  np.full(self.n, -self.max_step), self.lower - prev])
+        hi_s = np.minimum.reduce([self.max_velocity * dt, (v + self.max_acceleration * dt) * dt,
+                                  np.full(self.n, self.max_step), self.upper - prev])
+        if _any(lo_s > hi_s):
+            return None
+        q = prev + np.minimum(np.maximum(slid, lo_s), hi_s)
+        return q if self._box_dist(q, k) <= self._prev_box_dist[k] + 1e-9 else None
 
     def _box_dist(self, q: np.ndarray, arm: int = 0) -> float:
         if self._ees is None or self._ees[arm] is None:

@@ -14,6 +14,7 @@ from robots.config import RobotConfig, SafetyConfig, load_robot_config
 from robots.safety import (
     STARTUP_TOLERANCE,
     SafetyLayer,
+    SafetyState,
     approach,
     box_distance,
     brake,
@@ -244,6 +245,29 @@ def test_workspace_box_is_never_left() -> None:
     assert arm.fk(q)[2] < lo[2] + 0.02  # it did go as far as the box allows
 
 
+def test_a_target_inside_the_box_is_reached_along_its_face() -> None:
+    """Found in a sweep (basketball_signal_5, 100 ms): the flange at the box's top face, the target inside the box
+    below it. The rate-limited step toward it (each joint its own bounded move, so not along the straight line)
+    pointed up through the face; it was refused, the arm stopped there and every later tick's step was refused
+    again: held for good, in start-up here, for 2 s in tracking in the sweep. The step's push through the face is
+    taken out instead: the arm slides along the face, never leaves the box, keeps its rate limits, and arrives."""
+    cfg = load_robot_config("sim")
+    arm = MujocoArm("ur5e")
+    layer = SafetyLayer(cfg, DT, ee_position=arm.fk)
+    lo, hi = layer.workspace_min, layer.workspace_max
+    start = np.array([2.89, -1.98, 1.74, -2.144, -1.5, -0.3])
+    target = np.array([2.9, -1.32, 1.32, -2.16, -1.5, -0.3])
+    assert hi[2] - 1e-3 < arm.fk(start)[2] <= hi[2] and box_distance(arm.fk(target), lo, hi) == 0.0
+    check = Checker(layer, start)
+    q = start
+    for k in range(400):  # 2 s
+        q = layer.step(target, k * DT, 0.0, q)
+        check(q)  # acceleration included: no stop dead
+        assert box_distance(arm.fk(q), lo, hi) <= 1e-9
+    assert layer.state == SafetyState.TRACKING and layer.counters["workspace"] > 0
+    assert np.abs(q - target).max() < 1e-3, q - target
+
+
 def test_sim_robot_never_refuses_safety_output() -> None:
     cfg = load_robot_config("sim")
     rng = np.random.default_rng(4)
@@ -433,6 +457,20 @@ def test_the_box_check_with_a_reach_bound_decides_as_without_it(robot: str) -> N
     reach = reach_bounds(load_model(cfg.model), cfg.joint_names, cfg.retarget.ee_site)
     plain = SafetyLayer(cfg, dt, ee_position=counted("plain"), arms=arms)
     bounded = SafetyLayer(cfg, dt, ee_position=counted("bounded"), arms=arms, ee_reach=reach)
+    sliding = {"plain": 0, "bounded": 0}  # FK calls of the slide along a face: the same work for both
+
+    def count_slides(layer, which):
+        inner = layer._slide
+
+        def slide(k, cmd):
+            before = calls[which]
+            out = inner(k, cmd)
+            sliding[which] += calls[which] - before
+            return out
+        layer._slide = slide
+
+    count_slides(plain, "plain")
+    count_slides(bounded, "bounded")
     streams = [_arm_stream(np.random.default_rng(40 + b), cfg, ticks) for b in range(arms)]
     home = np.array(cfg.home)
     dive = home + np.array([0.0, 1.2, 0.0, 0.0, 0.0, 0.0])  # arm 0 dives through the box's floor now and then
@@ -450,6 +488,7 @@ def test_the_box_check_with_a_reach_bound_decides_as_without_it(robot: str) -> N
         assert plain.counters_of(b) == bounded.counters_of(b)
         assert list(plain.arm(b).events) == list(bounded.arm(b).events)
     assert plain.counters_of(0)["workspace"] > 0  # the box acted
-    assert calls["bounded"] < 0.5 * calls["plain"], calls  # and most ticks needed no FK
+    assert sliding["plain"] == sliding["bounded"] > 0
+    assert calls["bounded"] - sliding["bounded"] < 0.5 * (calls["plain"] - sliding["plain"]), calls  # and most ticks needed no FK
     with pytest.raises(ConfigError, match="ee_reach"):
         SafetyLayer(cfg, dt, ee_reach=[1.0, 2.0])
