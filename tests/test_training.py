@@ -272,7 +272,8 @@ def test_h36m_paper_config_is_the_literal_paper():
 
 
 @pytest.mark.parametrize("bad", [{"grad_clip": -5}, {"val_every": 0}, {"input_dropout": 7.0}, {"max_horizon": 4, "horizon": 10},
-                                 {"threads": -2}, {"ema_decay": 1.5}, {"model": {"window": 0}}, {"model": {"dropout": 3.0}}])
+                                 {"threads": -2}, {"ema_decay": 1.5}, {"consistency_weight": -1.0}, {"model": {"window": 0}},
+                                 {"model": {"dropout": 3.0}}])
 def test_out_of_range_training_settings_are_named_before_training(tmp_path, bad):
     import yaml
 
@@ -283,3 +284,39 @@ def test_out_of_range_training_settings_are_named_before_training(tmp_path, bad)
     path.write_text(yaml.safe_dump({"name": "x", **bad}))
     with pytest.raises(ConfigError, match="out of range: " + next(iter(bad if "model" not in bad else {f"model.{k}": 0 for k in bad["model"]}))):
         load_train_config(str(path))
+
+
+def _steady_config(out: Path, weight: float, **kw) -> TrainConfig:
+    return _tiny(out, model=ModelConfig(kind="dctmlp", window=8, width=16, blocks=2, dropout=0.0), horizon=6,
+                 consistency_weight=weight, horizon_weighting="inverse_zero_velocity", **kw)
+
+
+def test_steadiness_is_zero_for_a_forecast_that_agrees_with_itself_and_positive_for_one_that_jumps(tmp_path):
+    """The steadiness term compares the forecast from a window shifted by a fraction of a frame with the unshifted
+    forecast at the same instants. On motion linear in time, extrapolating the last velocity forecasts the same
+    instants from either window (0); holding the last frame lands each instant where the shifted window ends instead."""
+    tr = Trainer(_steady_config(tmp_path, 1.0), tmp_path, motion=_synthetic_motion(), progress=False)
+    n, h = tr.cfg.model.window + 1, 6
+    x0, v = torch.randn(4, 1, 18) * 0.3, torch.randn(4, 1, 18) * 0.05
+    obs = x0 + v * torch.arange(n + 1, dtype=torch.float32)[None, :, None]  # the window and its next frame
+    w = torch.ones(h)
+    velocity = lambda o, k: o[:, -1:] + (o[:, -1:] - o[:, -2:-1]) * torch.arange(1, k + 1, dtype=torch.float32)[None, :, None]  # noqa: E731
+    hold = lambda o, k: o[:, -1:].expand(-1, k, -1)  # noqa: E731
+    shift = torch.full((4, 1, 1), 0.5)
+    assert float(tr._steadiness(velocity, obs, velocity(obs[:, :n], h), w, shift)) < 1e-6
+    jumps = float(tr._steadiness(hold, obs, hold(obs[:, :n], h), w, shift))
+    half_frame = float(tr._arm(0.5 * (obs[:, n - 1 : n] + obs[:, n:]), obs[:, n - 1 : n]).mean())
+    assert jumps == pytest.approx(half_frame, rel=1e-5) and jumps > 1e-3
+
+
+def test_training_for_steadiness_makes_forecasts_steadier(tmp_path):
+    """The same tiny DCT-MLP, the same batches, with and without the steadiness term: with it, forecasts from
+    windows half a frame apart disagree less on validation. The history records it either way."""
+    motion = _synthetic_motion()
+    got = {}
+    for weight in (0.0, 300.0):
+        tr = Trainer(_steady_config(tmp_path / str(weight), weight, steps=60, val_every=60, lr=3e-3), tmp_path,
+                     motion=motion, progress=False)
+        tr.fit()
+        got[weight] = tr.history[-1]["val_steadiness_m"]
+    assert np.isfinite(got[0.0]) and got[300.0] < 0.7 * got[0.0], got

@@ -55,6 +55,7 @@ class ModelConfig:
     width: int = 64  #: feature channels inside the blocks
     blocks: int = 16  #: temporal FC + LayerNorm blocks
     pass_horizon: int | None = None  #: frames per forward pass; None: the training horizon
+    members: int = 1  #: networks averaged (an ensemble, each trained on its own loss); 1: one network
 
 
 @dataclass
@@ -83,6 +84,11 @@ class TrainConfig:
     #: Weight of the position-space loss: mean wrist and elbow distance (m) through the
     #: differentiable Lie -> positions map (standard bone lengths), beside the ``loss`` term.
     position_weight: float = 0.0
+    #: Weight of the steadiness term: the forecast from the window shifted later by a random
+    #: fraction of a frame (what the live loop sees on its next arrival) against the unshifted
+    #: forecast at the same instants, wrist and elbow distance (m). Successive forecasts that
+    #: disagree make the arm chase jumps (README, "Where the loop loses what the forecast gains").
+    consistency_weight: float = 0.0
     #: Speed augmentation: each training window is resampled from the recording at a random
     #: speed factor in [1/time_scale, time_scale] (1.0: off).
     time_scale: float = 1.0
@@ -135,10 +141,11 @@ class TrainConfig:
             ("max_horizon", self.max_horizon, self.max_horizon >= self.horizon), ("model.window", self.model.window, self.model.window >= 2),
             ("model.dropout", self.model.dropout, 0.0 <= self.model.dropout < 1.0), ("lr", self.lr, self.lr > 0),
             ("ema_decay", self.ema_decay, 0.0 <= self.ema_decay < 1.0),
+            ("consistency_weight", self.consistency_weight, self.consistency_weight >= 0),
         ) if not ok]
         if bad:
             raise ConfigError(f"out of range: {', '.join(bad)} (grad_clip, lr > 0; val_every, checkpoint_every >= 1; threads >= 0; "
-                              "input_dropout, short_history in [0, 1]; max_horizon >= horizon; model.window >= 2; model.dropout, ema_decay in [0, 1))")
+                              "input_dropout, short_history in [0, 1]; consistency_weight >= 0; max_horizon >= horizon; model.window >= 2; model.dropout, ema_decay in [0, 1))")
         if self.time_scale < 1.0:
             raise ConfigError(f"time_scale is a factor >= 1 (windows are resampled at speeds 1/f..f), not {self.time_scale}")
         if self.loss not in ("bone_weighted", "l2"):

@@ -24,7 +24,7 @@ from tqdm import tqdm
 from stlie.checkpoint import load_checkpoint, save_checkpoint
 from stlie.errors import ConfigError
 from stlie.models.loss import chain_dim_weights, make_loss_weights, rotation_of_dims, weighted_error, weighted_l2
-from stlie.models.dctmlp import DCTMLP, DCTMLPConfig
+from stlie.models.dctmlp import DCTMLPConfig, DCTMLPEnsemble, build_dctmlp
 from stlie.models.predictor import MIN_HISTORY
 from stlie.models.sthrn import STHRN, STHRNConfig
 from stlie.training.config import DataConfig, ModelConfig, TrainConfig
@@ -128,8 +128,8 @@ def build_model(cfg: TrainConfig, input_dim: int, layout, frozen_dims: list[int]
     """The model a training config asks for (``model.kind``)."""
     m = cfg.model
     if m.kind == "dctmlp":
-        return DCTMLP(DCTMLPConfig(input_dim=input_dim, window=m.window, horizon=m.pass_horizon or cfg.horizon, width=m.width,
-                                   blocks=m.blocks, dropout=m.dropout, frozen_dims=frozen_dims))
+        return build_dctmlp(DCTMLPConfig(input_dim=input_dim, window=m.window, horizon=m.pass_horizon or cfg.horizon, width=m.width,
+                                         blocks=m.blocks, dropout=m.dropout, frozen_dims=frozen_dims, members=m.members))
     return STHRN(build_model_config(cfg, input_dim, layout))
 
 
@@ -198,7 +198,7 @@ class PositionLoss:
         from stlie.representation import lie_to_positions_torch
 
         if fmt.name != "arm_lie":
-            raise ConfigError("position_weight needs the arm format (data.kind: arm)")
+            raise ConfigError("position_weight and consistency_weight need the arm format (data.kind: arm)")
         self.skeleton, self._fk = fmt.skeleton, lie_to_positions_torch
         self.mean = torch.tensor(norm.mean, dtype=torch.float32)
         self.std = torch.tensor(norm.std, dtype=torch.float32)
@@ -233,9 +233,14 @@ class Trainer:
         self.weights = make_loss_weights(cfg.loss, per_dim, mask)
         # Eq. 14's norm is per rotation: which rotation each model dim belongs to.
         self.groups = torch.from_numpy(rotation_of_dims(self.motion.format, self.norm.dims_used)) if cfg.loss_error == "norm" else None
-        self._positions = PositionLoss(self.motion.format, self.norm) if cfg.position_weight > 0 else None
+        arm = (PositionLoss(self.motion.format, self.norm)
+               if self.motion.format.name == "arm_lie" or cfg.position_weight > 0 or cfg.consistency_weight > 0 else None)
+        self._positions = arm if cfg.position_weight > 0 else None
+        self._steady = cfg.consistency_weight > 0 and arm is not None
+        self._arm = arm  # validation reports the steadiness of every arm model, trained for it or not
         norm_seqs = lambda seqs: [self.norm.normalize(s).astype(np.float32) for s in seqs]  # noqa: E731
-        self.train_sampler = WindowSampler(norm_seqs(self.motion.train), length, cfg.time_scale,
+        # the steadiness term reads one frame past the window: the newest frame of the shifted window
+        self.train_sampler = WindowSampler(norm_seqs(self.motion.train), length + self._steady, cfg.time_scale,
                                            self.motion.train_sources, cfg.data.source_weights)
         self.val_sampler = WindowSampler(norm_seqs(self.motion.val), val_length) if self.motion.val else None
         self.val_batch = self.val_sampler.batch(np.random.default_rng(cfg.seed + 10_000), cfg.val_windows) if self.val_sampler else None
@@ -263,11 +268,11 @@ class Trainer:
         b = torch.from_numpy(self.train_sampler.batch(np.random.default_rng(self.cfg.seed + 20_000), 512))
         w = self.cfg.model.window + 1
         if self._positions is not None:  # relative to holding, in the space the loss is measured in
-            zv = self._positions(b[:, w - 1 : w].expand(-1, h, -1), b[:, w:]).mean(0)
+            zv = self._positions(b[:, w - 1 : w].expand(-1, h, -1), b[:, w : w + h]).mean(0)
         elif self.groups is not None:  # the norm form of eq. 14
-            zv = weighted_error(b[:, w - 1 : w], b[:, w:], self.weights, self.groups).mean(0)
+            zv = weighted_error(b[:, w - 1 : w], b[:, w : w + h], self.weights, self.groups).mean(0)
         else:
-            zv = ((b[:, w - 1 : w] - b[:, w:]) ** 2 * self.weights).sum(-1).mean(0)
+            zv = ((b[:, w - 1 : w] - b[:, w : w + h]) ** 2 * self.weights).sum(-1).mean(0)
         inv = 1.0 / zv.clamp_min(1e-8)
         return inv / inv.mean()
 
@@ -361,20 +366,39 @@ class Trainer:
         return self.cfg.lr * (self.cfg.lr_decay + (1 - self.cfg.lr_decay) * 0.5 * (1 + math.cos(math.pi * frac)))
 
     def _loss(self, batch: torch.Tensor, model, train: bool = False, frame_weights: torch.Tensor | None = None) -> torch.Tensor:
-        obs = batch[:, : self.cfg.model.window + 1]
+        n = self.cfg.model.window + 1
+        steady = train and self._steady
+        obs = batch[:, : n + steady]  # with the steadiness term, one frame more: the shifted window's newest
         if train and self.cfg.input_noise > 0:  # tracker-like jitter on what the model sees, never on the targets
             obs = obs + self.cfg.input_noise * torch.randn_like(obs) * (self.weights > 0)
         if train:
             obs = input_faults(obs, self.cfg.input_dropout)
             obs = short_history(obs, self.cfg.short_history, MIN_HISTORY)
-        target = batch[:, self.cfg.model.window + 1 :]
         w = self.horizon_w if frame_weights is None else frame_weights
-        pred = model(obs, len(w))
-        target = target[:, : len(w)]
+        target = batch[:, n : n + len(w)]
+        # an ensemble trains each member on its own loss (their mean forecast is what validation scores)
+        each = train and isinstance(self.model, DCTMLPEnsemble)
+        preds = model(obs[:, :n], len(w), each=True) if each else model(obs[:, :n], len(w))[None]
+        loss = sum(self._accuracy(pred, target, w) for pred in preds) / len(preds)
+        if steady:
+            loss = loss + self.cfg.consistency_weight * self._steadiness(model, obs, preds.mean(0), w)
+        return loss
+
+    def _accuracy(self, pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         loss = weighted_l2(pred, target, self.weights, w, self.groups)
         if self._positions is not None:
             loss = loss + self.cfg.position_weight * (self._positions(pred, target) * w).mean()
         return loss
+
+    def _steadiness(self, model, obs: torch.Tensor, pred: torch.Tensor, w: torch.Tensor,
+                    shift: torch.Tensor | None = None) -> torch.Tensor:
+        """How far the forecast moves when its window moves later by ``shift`` frames (random in [0, 1) per window):
+        obs [B, N + 1, D] (the window and the next frame), pred [B, H, D] the forecast from obs[:, :N]; the
+        shifted forecast against pred interpolated at the same instants, horizon-weighted mean distance (m)."""
+        a = torch.rand(len(obs), 1, 1) if shift is None else shift
+        moved = model((1 - a) * obs[:, :-1] + a * obs[:, 1:], pred.shape[1] - 1)
+        same_instants = (1 - a) * pred[:, :-1] + a * pred[:, 1:]
+        return (self._arm(moved, same_instants) * w[: pred.shape[1] - 1]).mean()
 
     def train_step(self) -> float:
         at = self.step + (self.init_step or 0)  # a warm start carries on with the source run's batch sequence
@@ -406,6 +430,19 @@ class Trainer:
                   for i in range(0, len(self.val_batch), 64)]
         return float(np.mean(losses))
 
+    @torch.no_grad()
+    def val_steadiness(self) -> float:
+        """The steadiness term (m) on the validation windows shifted by half a frame, horizon-weighted as in training."""
+        if self.val_batch is None or self._arm is None:
+            return math.nan
+        model, n, w = self.exported, self.cfg.model.window + 1, self.horizon_w
+        model.eval()
+        out = []
+        for i in range(0, len(self.val_batch), 64):
+            obs = torch.from_numpy(self.val_batch[i : i + 64, : n + 1])
+            out.append(float(self._steadiness(model, obs, model(obs[:, :n], len(w)), w, torch.full((len(obs), 1, 1), 0.5))))
+        return float(np.mean(out))
+
     def fit(self, max_steps: int | None = None) -> dict:
         cfg = self.cfg
         stop = min(cfg.steps, self.step + max_steps) if max_steps else cfg.steps
@@ -423,11 +460,14 @@ class Trainer:
                 improved = val < self.best_val or (math.isnan(val) and end)
                 if improved and not math.isnan(val):
                     self.best_val = val
-                self.history.append({"step": self.step, "train_loss": loss, "val_loss": val, "lr": self._lr()})
+                self.history.append({"step": self.step, "train_loss": loss, "val_loss": val, "lr": self._lr(),
+                                     "val_steadiness_m": self.val_steadiness()})
                 self._save(best=improved)
                 if not self.progress and self.dist.rank == 0:  # a log line instead of the bar
+                    steady = self.history[-1]["val_steadiness_m"]
                     print(f"step {self.step}/{cfg.steps} loss {loss:.4f} val {val:.4f} best {self.best_val:.4f} "
-                          f"{rate:.0f} windows/s", flush=True)
+                          + (f"steadiness {steady * 1000:.2f} mm " if math.isfinite(steady) else "")
+                          + f"{rate:.0f} windows/s", flush=True)
             elif self.step % cfg.checkpoint_every == 0:
                 self._save(best=False)
         bar.close()
