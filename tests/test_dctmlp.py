@@ -229,3 +229,69 @@ def test_a_model_trained_on_short_histories_forecasts_from_a_padded_window():
     assert forecast(padded, kp, 8)[0].shape == (9, 18)
     frames, _, fell_back, _ = forecast(full, kp, 8)
     assert fell_back and frames.shape == (1, 18)
+
+
+def test_an_ensemble_forecasts_its_members_mean_in_torch_numpy_and_from_its_checkpoint(tmp_path):
+    from stlie.checkpoint import save_checkpoint
+    from stlie.data.normalization import NormStats
+    from stlie.features import ARM_LIE
+    from stlie.models.dctmlp import DCTMLPEnsemble, build_dctmlp
+    from stlie.models.predictor import load_learned
+
+    cfg = DCTMLPConfig(input_dim=18, window=9, horizon=6, width=12, blocks=2, members=3)
+    ens = build_dctmlp(cfg)
+    assert isinstance(ens, DCTMLPEnsemble) and isinstance(build_dctmlp(DCTMLPConfig(input_dim=18)), DCTMLP)
+    torch.manual_seed(1)
+    with torch.no_grad():
+        for p in ens.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    ens.eval()
+    x = torch.randn(2, 10, 18)
+    with torch.no_grad():
+        each = ens(x, 15, each=True)
+        mean = ens(x, 15)
+    assert each.shape == (3, 2, 15, 18) and torch.allclose(mean, each.mean(0))
+    assert not torch.allclose(each[0], each[1], atol=1e-3)  # the members differ: averaging does something
+    assert ens.num_parameters() == parameters_for(cfg) == 3 * parameters_for(DCTMLPConfig(**{**cfg.to_dict(), "members": 1}))
+    fast = NumpyDCTMLP(ens)
+    assert np.allclose(fast(x[0].numpy(), 15), mean[0].numpy(), atol=1e-5)
+
+    norm = NormStats(mean=np.zeros(18), std=np.ones(18), dims_used=np.arange(18), dims_ignored=np.array([], dtype=int))
+    path = tmp_path / "ens.pt"
+    save_checkpoint(path, {"model_kind": "dctmlp", "model_state": ens.state_dict(), "model_config": cfg.to_dict(),
+                           "format": ARM_LIE.describe(), "norm": norm.to_dict(), "rate_hz": 25.0, "horizon": 6, "max_horizon": 24})
+    p = load_learned(str(path), expect_kind="dctmlp")
+    window = x[0].double().numpy()
+    assert np.allclose(p.predict(window, 15), mean[0].numpy(), atol=1e-5)  # the runtime's NumPy path
+    assert np.allclose(p.predict_batch(window[None], 15)[0], mean[0].numpy(), atol=1e-5)
+    with pytest.raises(ValueError, match="members"):
+        DCTMLPConfig(input_dim=18, members=0)
+
+
+def test_ensemble_members_train_on_their_own_losses(tmp_path):
+    """The training loss of an ensemble is the mean of its members' losses, not the loss of their mean forecast:
+    each member learns to forecast on its own, and their errors stay independent enough to average out."""
+    from test_training import _synthetic_motion
+
+    from stlie.training.config import ModelConfig, TrainConfig
+    from stlie.training.trainer import Trainer
+
+    cfg = TrainConfig(name="ens", model=ModelConfig(kind="dctmlp", window=8, width=8, blocks=2, dropout=0.0, members=2), steps=3,
+                      batch_size=8, horizon=4, val_every=3, val_windows=16, out_dir=str(tmp_path), position_weight=1.0)
+    tr = Trainer(cfg, tmp_path, motion=_synthetic_motion(), progress=False)
+    assert len(tr.model.members) == 2
+    tr.fit()  # members move off holding, differently
+    batch = torch.from_numpy(tr.train_sampler.batch(np.random.default_rng(5), 8))
+    n = cfg.model.window + 1
+    target = batch[:, n : n + cfg.horizon]
+    with torch.no_grad():
+        each = tr.model(batch[:, :n], cfg.horizon, each=True)
+        members = [float(tr._accuracy(pred, target, tr.horizon_w)) for pred in each]
+        of_mean = float(tr._accuracy(each.mean(0), target, tr.horizon_w))
+        got = float(tr._loss(batch, tr.model, train=False))  # validation scores the mean forecast
+    assert got == pytest.approx(of_mean, rel=1e-6)
+    assert abs(np.mean(members) - of_mean) > 1e-6  # the two differ, so the next check can tell them apart
+    tr.cfg.input_noise = tr.cfg.input_dropout = tr.cfg.short_history = 0.0  # the training loss on the same clean windows
+    with torch.no_grad():
+        train_loss = float(tr._loss(batch, tr.model, train=True))
+    assert train_loss == pytest.approx(np.mean(members), rel=1e-6)

@@ -41,6 +41,14 @@ class DCTMLPConfig:
     #: Dims the model never moves (constant in training: the x component of a minimal
     #: rotation); they keep the last frame's value, as unsupervised outputs must not drift.
     frozen_dims: list[int] = field(default_factory=list)
+    #: Independently initialised networks whose forecasts are averaged (1: a single network). Each is
+    #: trained on its own loss (the same batches), so their errors differ where the data leave the fit
+    #: open, and the average cancels part of them.
+    members: int = 1
+
+    def __post_init__(self) -> None:
+        if self.members < 1:
+            raise ValueError(f"members must be at least 1, not {self.members}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -124,6 +132,31 @@ class DCTMLP(nn.Module):
         return torch.cat(outs, dim=1)[:, :horizon]
 
 
+class DCTMLPEnsemble(nn.Module):
+    """``members`` DCT-MLPs, the forecast their mean (in the normalised so(3) space the members share)."""
+
+    kind = "dctmlp"
+
+    def __init__(self, cfg: DCTMLPConfig):
+        super().__init__()
+        self.cfg = cfg
+        one = DCTMLPConfig(**{**cfg.to_dict(), "members": 1})
+        self.members = nn.ModuleList(DCTMLP(one) for _ in range(cfg.members))
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+    def forward(self, observed: torch.Tensor, horizon: int, each: bool = False) -> torch.Tensor:
+        """[B, N, D] -> the mean forecast [B, horizon, D], or with ``each`` every member's, [M, B, horizon, D]."""
+        out = torch.stack([m(observed, horizon) for m in self.members])
+        return out if each else out.mean(0)
+
+
+def build_dctmlp(cfg: DCTMLPConfig) -> nn.Module:
+    """The network a config describes: one DCT-MLP, or an ensemble of ``cfg.members``."""
+    return DCTMLP(cfg) if cfg.members == 1 else DCTMLPEnsemble(cfg)
+
+
 class NumpyDCTMLP:
     """The same forward pass in NumPy for single windows (the runtime's path): no torch dispatch per layer.
 
@@ -132,10 +165,13 @@ class NumpyDCTMLP:
     precision the model was trained in (within 1e-6 of torch's pass; float64 took 1.5x as long).
     """
 
-    def __init__(self, model: DCTMLP, dtype=np.float32):
+    def __init__(self, model: DCTMLP | DCTMLPEnsemble, dtype=np.float32):
         cfg = model.cfg
         self.cfg = cfg
         self.dtype = dtype
+        self.ensemble = [NumpyDCTMLP(m, dtype) for m in model.members] if isinstance(model, DCTMLPEnsemble) else None
+        if self.ensemble is not None:
+            return
         g = lambda t: t.detach().double().numpy()  # noqa: E731
         self.dct = g(model.dct)
         self.w_in, self.b_in = g(model.inp.weight).T, g(model.inp.bias)
@@ -174,6 +210,8 @@ class NumpyDCTMLP:
         return y + last
 
     def __call__(self, observed: np.ndarray, horizon: int) -> np.ndarray:
+        if isinstance(self.ensemble, list):
+            return np.mean([m(observed, horizon) for m in self.ensemble], axis=0)
         seen, outs, made = np.asarray(observed, dtype=self.dtype), [], 0
         while made < horizon:
             y = self.one_pass(seen[-self.cfg.observed :])
@@ -185,7 +223,8 @@ class NumpyDCTMLP:
 
 def parameters_for(cfg: DCTMLPConfig) -> int:
     L = cfg.observed + cfg.horizon
-    return (cfg.input_dim + 1) * cfg.width + cfg.blocks * (L * L + L + 2 * cfg.width) + (cfg.width + 1) * cfg.input_dim
+    one = (cfg.input_dim + 1) * cfg.width + cfg.blocks * (L * L + L + 2 * cfg.width) + (cfg.width + 1) * cfg.input_dim
+    return cfg.members * one
 
 
-__all__ = ["DCTMLP", "DCTMLPConfig", "NumpyDCTMLP", "dct_matrix", "parameters_for"]
+__all__ = ["DCTMLP", "DCTMLPConfig", "DCTMLPEnsemble", "NumpyDCTMLP", "build_dctmlp", "dct_matrix", "parameters_for"]

@@ -26,7 +26,7 @@ from stlie.data.normalization import NormStats
 from stlie.errors import CheckpointError, PoseError
 from stlie.features import MotionFormat, get_format
 from stlie.models import baselines, sthrn_numpy
-from stlie.models.dctmlp import DCTMLP, DCTMLPConfig, NumpyDCTMLP
+from stlie.models.dctmlp import DCTMLP, DCTMLPConfig, NumpyDCTMLP, build_dctmlp
 from stlie.models.shrinkage import Shrinkage
 from stlie.models.sthrn import STHRN, STHRNConfig
 
@@ -100,7 +100,7 @@ class ModelKind:
     """How to rebuild one kind of trained model from its checkpoint."""
 
     config: type
-    model: type
+    model: object  #: config -> the network
     numpy_pass: object = None  #: model -> callable(z (1, T, D) float32, horizon) or None where unsupported
 
 
@@ -108,7 +108,7 @@ def _sthrn_numpy(model: STHRN):
     return sthrn_numpy.NumpySTHRN(model) if sthrn_numpy.supports(model) else None
 
 
-def _dctmlp_numpy(model: DCTMLP):
+def _dctmlp_numpy(model: DCTMLP):  # or an ensemble of them
     np_model = NumpyDCTMLP(model)
     return lambda z, horizon: np_model(z[0], horizon)[None]
 
@@ -116,7 +116,7 @@ def _dctmlp_numpy(model: DCTMLP):
 #: Trained model kinds: checkpoint ``model_kind`` -> how to build it. Old checkpoints without the key are ST-HRN.
 MODEL_KINDS: dict[str, ModelKind] = {
     "sthrn": ModelKind(STHRNConfig, STHRN, _sthrn_numpy),
-    "dctmlp": ModelKind(DCTMLPConfig, DCTMLP, _dctmlp_numpy),
+    "dctmlp": ModelKind(DCTMLPConfig, build_dctmlp, _dctmlp_numpy),
 }
 
 
