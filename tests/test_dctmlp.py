@@ -268,30 +268,36 @@ def test_an_ensemble_forecasts_its_members_mean_in_torch_numpy_and_from_its_chec
         DCTMLPConfig(input_dim=18, members=0)
 
 
-def test_ensemble_members_train_on_their_own_losses(tmp_path):
-    """The training loss of an ensemble is the mean of its members' losses, not the loss of their mean forecast:
-    each member learns to forecast on its own, and their errors stay independent enough to average out."""
+def test_ensemble_members_train_on_their_own_losses_and_batches(tmp_path):
+    """An ensemble trains like independent runs in one: member i on its own share of the batch and its own
+    position weight, the loss the mean of the members' losses, not the loss of their mean forecast (members
+    that learn together stop erring independently). Validation scores the mean forecast."""
     from test_training import _synthetic_motion
 
+    from stlie.errors import ConfigError
     from stlie.training.config import ModelConfig, TrainConfig
     from stlie.training.trainer import Trainer
 
-    cfg = TrainConfig(name="ens", model=ModelConfig(kind="dctmlp", window=8, width=8, blocks=2, dropout=0.0, members=2), steps=3,
-                      batch_size=8, horizon=4, val_every=3, val_windows=16, out_dir=str(tmp_path), position_weight=1.0)
+    model = ModelConfig(kind="dctmlp", window=8, width=8, blocks=2, dropout=0.0, members=2)
+    cfg = TrainConfig(name="ens", model=model, steps=3, batch_size=8, horizon=4, val_every=3, val_windows=16, out_dir=str(tmp_path),
+                      position_weight=1.0, member_position_weights=[1.0, 30.0])
     tr = Trainer(cfg, tmp_path, motion=_synthetic_motion(), progress=False)
     assert len(tr.model.members) == 2
     tr.fit()  # members move off holding, differently
-    batch = torch.from_numpy(tr.train_sampler.batch(np.random.default_rng(5), 8))
+    batch = torch.from_numpy(tr.train_sampler.batch(np.random.default_rng(5), 16))
     n = cfg.model.window + 1
     target = batch[:, n : n + cfg.horizon]
+    w = tr.horizon_w
     with torch.no_grad():
         each = tr.model(batch[:, :n], cfg.horizon, each=True)
-        members = [float(tr._accuracy(pred, target, tr.horizon_w)) for pred in each]
-        of_mean = float(tr._accuracy(each.mean(0), target, tr.horizon_w))
-        got = float(tr._loss(batch, tr.model, train=False))  # validation scores the mean forecast
-    assert got == pytest.approx(of_mean, rel=1e-6)
-    assert abs(np.mean(members) - of_mean) > 1e-6  # the two differ, so the next check can tell them apart
-    tr.cfg.input_noise = tr.cfg.input_dropout = tr.cfg.short_history = 0.0  # the training loss on the same clean windows
-    with torch.no_grad():
+        of_mean = float(tr._accuracy(each.mean(0), target, w))
+        assert float(tr._loss(batch, tr.model, train=False)) == pytest.approx(of_mean, rel=1e-6)
+        tr.cfg.input_noise = tr.cfg.input_dropout = tr.cfg.short_history = 0.0  # the training loss on the same clean windows
+        own = [float(tr._accuracy(each[0, :8], target[:8], w, 1.0)), float(tr._accuracy(each[1, 8:], target[8:], w, 30.0))]
         train_loss = float(tr._loss(batch, tr.model, train=True))
-    assert train_loss == pytest.approx(np.mean(members), rel=1e-6)
+    assert train_loss == pytest.approx(np.mean(own), rel=1e-6)
+    assert abs(train_loss - of_mean) > 1e-4  # so the check above tells the two apart
+    with pytest.raises(ConfigError, match="member_position_weights"):
+        TrainConfig(name="x", model=model, member_position_weights=[1.0])
+    with pytest.raises(ConfigError, match="ensemble"):
+        TrainConfig(name="x", model=ModelConfig(kind="sthrn", members=2))

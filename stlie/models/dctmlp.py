@@ -146,8 +146,16 @@ class DCTMLPEnsemble(nn.Module):
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
 
-    def forward(self, observed: torch.Tensor, horizon: int, each: bool = False) -> torch.Tensor:
-        """[B, N, D] -> the mean forecast [B, horizon, D], or with ``each`` every member's, [M, B, horizon, D]."""
+    def forward(self, observed: torch.Tensor, horizon: int, each: bool = False, split: bool = False) -> torch.Tensor:
+        """[B, N, D] -> the mean forecast [B, horizon, D], or with ``each`` every member's, [M, B, horizon, D].
+
+        With ``split`` the batch is M windows sets, one per member (training: each its own batches), and
+        member i forecasts only the i-th B / M windows: [M, B / M, horizon, D].
+        """
+        if split:
+            if len(observed) % len(self.members):
+                raise PoseError(f"a split batch needs a multiple of {len(self.members)} windows, got {len(observed)}")
+            return torch.stack([m(x, horizon) for m, x in zip(self.members, observed.chunk(len(self.members)))])
         out = torch.stack([m(observed, horizon) for m in self.members])
         return out if each else out.mean(0)
 

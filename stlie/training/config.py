@@ -89,6 +89,11 @@ class TrainConfig:
     #: forecast at the same instants, wrist and elbow distance (m). Successive forecasts that
     #: disagree make the arm chase jumps (README, "Where the loop loses what the forecast gains").
     consistency_weight: float = 0.0
+    #: An ensemble's (model.members > 1) position_weight per member, e.g. [10, 40]: members that
+    #: weigh the position loss differently err differently, so their mean cancels more than
+    #: seeds alone do. None: every member uses position_weight. Validation and checkpoint
+    #: selection score the mean forecast with position_weight.
+    member_position_weights: list[float] | None = None
     #: Speed augmentation: each training window is resampled from the recording at a random
     #: speed factor in [1/time_scale, time_scale] (1.0: off).
     time_scale: float = 1.0
@@ -146,6 +151,14 @@ class TrainConfig:
         if bad:
             raise ConfigError(f"out of range: {', '.join(bad)} (grad_clip, lr > 0; val_every, checkpoint_every >= 1; threads >= 0; "
                               "input_dropout, short_history in [0, 1]; consistency_weight >= 0; max_horizon >= horizon; model.window >= 2; model.dropout, ema_decay in [0, 1))")
+        if self.member_position_weights is not None and (
+                len(self.member_position_weights) != self.model.members or min(self.member_position_weights) < 0):
+            raise ConfigError(f"member_position_weights needs one weight >= 0 per ensemble member (model.members = "
+                              f"{self.model.members}), got {self.member_position_weights}")
+        if self.model.members < 1:
+            raise ConfigError(f"model.members is the number of networks averaged, at least 1, not {self.model.members}")
+        if self.model.members > 1 and (self.model.kind != "dctmlp" or self.consistency_weight > 0):
+            raise ConfigError("an ensemble (model.members > 1) is a DCT-MLP option, without consistency_weight")
         if self.time_scale < 1.0:
             raise ConfigError(f"time_scale is a factor >= 1 (windows are resampled at speeds 1/f..f), not {self.time_scale}")
         if self.loss not in ("bone_weighted", "l2"):

@@ -233,9 +233,12 @@ class Trainer:
         self.weights = make_loss_weights(cfg.loss, per_dim, mask)
         # Eq. 14's norm is per rotation: which rotation each model dim belongs to.
         self.groups = torch.from_numpy(rotation_of_dims(self.motion.format, self.norm.dims_used)) if cfg.loss_error == "norm" else None
+        weights = cfg.member_position_weights or [cfg.position_weight]
         arm = (PositionLoss(self.motion.format, self.norm)
-               if self.motion.format.name == "arm_lie" or cfg.position_weight > 0 or cfg.consistency_weight > 0 else None)
+               if self.motion.format.name == "arm_lie" or max(weights) > 0 or cfg.consistency_weight > 0 else None)
         self._positions = arm if cfg.position_weight > 0 else None
+        #: each ensemble member's position weight in training (validation uses position_weight)
+        self._member_weights = [float(w) for w in weights] if cfg.member_position_weights else None
         self._steady = cfg.consistency_weight > 0 and arm is not None
         self._arm = arm  # validation reports the steadiness of every arm model, trained for it or not
         norm_seqs = lambda seqs: [self.norm.normalize(s).astype(np.float32) for s in seqs]  # noqa: E731
@@ -376,18 +379,24 @@ class Trainer:
             obs = short_history(obs, self.cfg.short_history, MIN_HISTORY)
         w = self.horizon_w if frame_weights is None else frame_weights
         target = batch[:, n : n + len(w)]
-        # an ensemble trains each member on its own loss (their mean forecast is what validation scores)
-        each = train and isinstance(self.model, DCTMLPEnsemble)
-        preds = model(obs[:, :n], len(w), each=True) if each else model(obs[:, :n], len(w))[None]
-        loss = sum(self._accuracy(pred, target, w) for pred in preds) / len(preds)
+        # an ensemble trains each member on its own loss and its own share of the batch (independent runs in one);
+        # validation scores their mean forecast
+        if train and isinstance(self.model, DCTMLPEnsemble):
+            preds = model(obs[:, :n], len(w), split=True)
+            targets = target.reshape(len(preds), -1, *target.shape[1:])
+            pw = self._member_weights or [self.cfg.position_weight] * len(preds)
+            return sum(self._accuracy(p, t, w, k) for p, t, k in zip(preds, targets, pw)) / len(preds)
+        pred = model(obs[:, :n], len(w))
+        loss = self._accuracy(pred, target, w)
         if steady:
-            loss = loss + self.cfg.consistency_weight * self._steadiness(model, obs, preds.mean(0), w)
+            loss = loss + self.cfg.consistency_weight * self._steadiness(model, obs, pred, w)
         return loss
 
-    def _accuracy(self, pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    def _accuracy(self, pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor, position_weight: float | None = None) -> torch.Tensor:
         loss = weighted_l2(pred, target, self.weights, w, self.groups)
-        if self._positions is not None:
-            loss = loss + self.cfg.position_weight * (self._positions(pred, target) * w).mean()
+        pw = self.cfg.position_weight if position_weight is None else position_weight
+        if pw > 0:
+            loss = loss + pw * (self._arm(pred, target) * w).mean()
         return loss
 
     def _steadiness(self, model, obs: torch.Tensor, pred: torch.Tensor, w: torch.Tensor,
@@ -403,7 +412,7 @@ class Trainer:
     def train_step(self) -> float:
         at = self.step + (self.init_step or 0)  # a warm start carries on with the source run's batch sequence
         rng = np.random.default_rng([self.cfg.seed, at])
-        full = self.train_sampler.batch(rng, self.cfg.batch_size)
+        full = self.train_sampler.batch(rng, self.cfg.batch_size * self.cfg.model.members)  # an ensemble: a batch per member
         mine = torch.from_numpy(full[self.dist.rank :: self.dist.world])
         for g in self.opt.param_groups:
             g["lr"] = self._lr()
