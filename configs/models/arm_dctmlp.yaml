@@ -1,6 +1,6 @@
 # The DCT-MLP forecaster (stlie/models/dctmlp.py, the siMLPe idea written for this project's
 # bone-to-bone so(3) arm representation): same data, rate and validation split as arm_sthrn.
-# Train from scratch (2 CPU cores):  teleop train configs/models/arm_dctmlp.yaml --export stlie/checkpoints/arm_dctmlp.pt
+# Train from scratch (2 CPU cores, about 20 minutes):  teleop train configs/models/arm_dctmlp.yaml --export stlie/checkpoints/arm_dctmlp.pt
 name: arm_dctmlp
 data:
   kind: arm
@@ -19,6 +19,9 @@ model:
   width: 64
   blocks: 16
   dropout: 0.0
+  # Two networks, the forecast their mean; each trains on its own batches and loss, as two runs
+  # would (session 15: the CMU wrist error at 400 ms 236 against 242 mm for one network, cross-fitted).
+  members: 2
 steps: 6000
 batch_size: 64
 lr: 0.001
@@ -27,6 +30,8 @@ horizon: 28           # 1.12 s: 1000 ms latency plus the actuation lead and marg
 max_horizon: 112
 loss: bone_weighted
 position_weight: 10.0
+# ...one member with the position loss at 10 and one at 40: differently weighted, they err differently
+member_position_weights: [10.0, 40.0]
 horizon_weighting: inverse_zero_velocity
 time_scale: 1.25
 input_noise: 0.01
