@@ -618,15 +618,10 @@ class SafetyLayer:
         a = normals @ jac
         excess = a @ step + 1e-4  # what the step moves outward, plus the pull inward
         slid = step - np.linalg.pinv(a) @ excess
-        # within the rate limits the refused step met (velocity, acceleration, one tick's step) and the joint limits
-        v, dt = self._vel[k], self.dt
-        lo_s = np.maximum.reduce([-self.max_velocity * dt, (v - self.max_acceleration * dt) * dt,
-                                  np.full(self.n, -self.max_step), self.lower - prev])
-        hi_s = np.minimum.reduce([self.max_velocity * dt, (v + self.max_acceleration * dt) * dt,
-                                  np.full(self.n, self.max_step), self.upper - prev])
-        if _any(lo_s > hi_s):
-            return None
-        q = prev + np.minimum(np.maximum(slid, lo_s), hi_s)
+        # the same rate limits as every command (velocity, acceleration with its braking cap at the joint limits, step)
+        q = limit_velocity(prev + slid, prev, self.max_velocity, self.dt)
+        q = limit_acceleration(q, prev, self._vel[k], self.max_acceleration, self.dt, self.lower, self.upper)
+        q = clamp_to_limits(limit_step(q, prev, self.max_step), self.lower, self.upper)
         return q if self._box_dist(q, k) <= self._prev_box_dist[k] + 1e-9 else None
 
     def _box_dist(self, q: np.ndarray, arm: int = 0) -> float:

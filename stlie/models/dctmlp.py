@@ -177,9 +177,10 @@ class NumpyDCTMLP:
         cfg = model.cfg
         self.cfg = cfg
         self.dtype = dtype
+        #: an ensemble's members, each its own NumPy pass (the forecast their mean); None: this is one network
         self.ensemble = [NumpyDCTMLP(m, dtype) for m in model.members] if isinstance(model, DCTMLPEnsemble) else None
         if self.ensemble is not None:
-            return
+            return  # the per-network arrays below live in the members
         g = lambda t: t.detach().double().numpy()  # noqa: E731
         self.dct = g(model.dct)
         self.w_in, self.b_in = g(model.inp.weight).T, g(model.inp.bias)
@@ -218,7 +219,7 @@ class NumpyDCTMLP:
         return y + last
 
     def __call__(self, observed: np.ndarray, horizon: int) -> np.ndarray:
-        if isinstance(self.ensemble, list):
+        if self.ensemble is not None:
             return np.mean([m(observed, horizon) for m in self.ensemble], axis=0)
         seen, outs, made = np.asarray(observed, dtype=self.dtype), [], 0
         while made < horizon:

@@ -237,8 +237,6 @@ class Trainer:
         arm = (PositionLoss(self.motion.format, self.norm)
                if self.motion.format.name == "arm_lie" or max(weights) > 0 or cfg.consistency_weight > 0 else None)
         self._positions = arm if cfg.position_weight > 0 else None
-        #: each ensemble member's position weight in training (validation uses position_weight)
-        self._member_weights = [float(w) for w in weights] if cfg.member_position_weights else None
         self._steady = cfg.consistency_weight > 0 and arm is not None
         self._arm = arm  # validation reports the steadiness of every arm model, trained for it or not
         norm_seqs = lambda seqs: [self.norm.normalize(s).astype(np.float32) for s in seqs]  # noqa: E731
@@ -384,7 +382,7 @@ class Trainer:
         if train and isinstance(self.model, DCTMLPEnsemble):
             preds = model(obs[:, :n], len(w), split=True)
             targets = target.reshape(len(preds), -1, *target.shape[1:])
-            pw = self._member_weights or [self.cfg.position_weight] * len(preds)
+            pw = self.cfg.member_position_weights or [self.cfg.position_weight] * len(preds)  # validation: position_weight
             return sum(self._accuracy(p, t, w, k) for p, t, k in zip(preds, targets, pw)) / len(preds)
         pred = model(obs[:, :n], len(w))
         loss = self._accuracy(pred, target, w)
