@@ -7,8 +7,10 @@ runtime asks for: 8 frames (200 ms latency + lead + margin) and 28 frames (1000 
 "sthrn" is the runtime's path (the NumPy forward pass, ``stlie.models.sthrn_numpy``);
 "sthrn (torch)" the same model in torch.
 Run it on an otherwise idle machine: p99 measures the scheduler as much as the model, so a
-"fixed CPU work" row beside each ST-HRN row times plain matrix products of the same median
-length with the same harness: its p99 is what the machine adds to any call that long.
+"fixed CPU work" row beside each learned model's row times plain matrix products of the same
+median length with the same harness: its p99 is what the machine adds to any call that long.
+All rows are timed round-robin (call i of every row back to back), so they share the machine's
+slow spells and compare with each other.
 """
 
 from __future__ import annotations
@@ -24,14 +26,23 @@ import torch
 
 
 def _latency(fn, n: int) -> tuple[float, float]:
-    for _ in range(10):
-        fn()
-    ts = []
-    for _ in range(n):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return float(np.percentile(ts, 50) * 1e3), float(np.percentile(ts, 99) * 1e3)
+    return _latencies([fn], n)[0]
+
+
+def _latencies(fns: list, n: int) -> list[tuple[float, float]]:
+    """(p50, p99) ms of each call, timed round-robin: call i of every case runs back to back, so a slow
+    spell of the machine (this VM's speed swings by several times over seconds) hits every case alike
+    and the rows compare; timed one case after another, each row would measure its own spell."""
+    for fn in fns:
+        for _ in range(10):
+            fn()
+    ts = np.empty((n, len(fns)))
+    for i in range(n):
+        for k, fn in enumerate(fns):
+            t = time.perf_counter()
+            fn()
+            ts[i, k] = time.perf_counter() - t
+    return [(float(np.percentile(ts[:, k], 50) * 1e3), float(np.percentile(ts[:, k], 99) * 1e3)) for k in range(len(fns))]
 
 
 def _fixed_work(ms: float):
@@ -83,15 +94,16 @@ def main() -> None:
               ("sthrn (torch)", make_predictor("sthrn", "arm_lie", checkpoint=args.checkpoint, engine="torch")),
               ("dctmlp", dct),  # NumPy, with its shrinkage
               ("dctmlp (torch)", make_predictor("dctmlp", "arm_lie", checkpoint=args.dct_checkpoint, engine="torch"))]
+    timed = []  #: (row, call): every row is timed round-robin with the others at the end
     for method, p in cases:
         params = p.model.num_parameters() if hasattr(p, "model") else 0
         for horizon in (8, 28):
-            p50, p99 = _latency(lambda: p.predict(obs, horizon), args.n)
-            rows.append({"method": method, "window": min(window, p.min_window), "horizon": horizon, "p50_ms": p50, "p99_ms": p99, "parameters": params})
+            call = lambda p=p, horizon=horizon: p.predict(obs, horizon)  # noqa: E731
+            timed.append(({"method": method, "window": min(window, p.min_window), "horizon": horizon, "parameters": params}, call))
             if method in ("sthrn", "dctmlp"):
-                f50, f99 = _latency(_fixed_work(p50), args.n)
-                rows.append({"method": f"fixed work ({method})", "window": p.min_window, "horizon": horizon, "p50_ms": f50, "p99_ms": f99, "parameters": 0,
-                             "note": "plain matrix products sized to ST-HRN's p50: the scheduler's share of p99"})
+                timed.append(({"method": f"fixed work ({method})", "window": p.min_window, "horizon": horizon, "parameters": 0,
+                               "note": "plain matrix products sized to the model's p50: the scheduler's share of p99"},
+                              _fixed_work(_latency(call, 200)[0])))
     # The runtime's whole forecast for the default: tracker keypoints in (to so(3), the model,
     # its shrinkage), torso-frame keypoints of every forecast frame out, as the predictor thread runs it.
     from stlie.data.generated_motion import generate
@@ -106,9 +118,10 @@ def main() -> None:
         return arm_lie_to_torso_keypoints(frames, lengths)
 
     for horizon in (8, 28):
-        p50, p99 = _latency(lambda: runtime_path(horizon), args.n)
-        rows.append({"method": "dctmlp (keypoints in/out)", "window": dct.min_window, "horizon": horizon, "p50_ms": p50, "p99_ms": p99,
-                     "parameters": dct.model.num_parameters(), "note": "the runtime's forecast: keypoint window in, forecast keypoints out"})
+        timed.append(({"method": "dctmlp (keypoints in/out)", "window": dct.min_window, "horizon": horizon, "parameters": dct.model.num_parameters(),
+                       "note": "the runtime's forecast: keypoint window in, forecast keypoints out"}, lambda horizon=horizon: runtime_path(horizon)))
+    for (row, _), (p50, p99) in zip(timed, _latencies([call for _, call in timed], args.n)):
+        rows.append({**row, "p50_ms": p50, "p99_ms": p99})
     # Training throughput of the shipped architecture on random windows (forward + backward + Adam).
     model = sthrn.model.train()
     opt = torch.optim.Adam(model.parameters(), 1e-3)

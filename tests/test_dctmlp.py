@@ -250,7 +250,13 @@ def test_an_ensemble_forecasts_its_members_mean_in_torch_numpy_and_from_its_chec
     with torch.no_grad():
         each = ens(x, 15, each=True)
         mean = ens(x, 15)
-    assert each.shape == (3, 2, 15, 18) and torch.allclose(mean, each.mean(0))
+    assert each.shape == (3, 2, 15, 18)
+    # one pass (H = 6 frames) is the members' mean; past it the mean forecast is fed back to every member
+    assert torch.allclose(mean[:, :6], each.mean(0)[:, :6], atol=1e-6)
+    with torch.no_grad():
+        fed = torch.cat([x, mean[:, :6]], dim=1)
+        assert torch.allclose(mean[:, 6:12], torch.stack([m.one_pass(fed) for m in ens.members]).mean(0), atol=1e-6)
+        assert not torch.allclose(mean[:, 6:], each.mean(0)[:, 6:], atol=1e-6)  # not each member's own rollout
     assert not torch.allclose(each[0], each[1], atol=1e-3)  # the members differ: averaging does something
     assert ens.num_parameters() == parameters_for(cfg) == 3 * parameters_for(DCTMLPConfig(**{**cfg.to_dict(), "members": 1}))
     fast = NumpyDCTMLP(ens)

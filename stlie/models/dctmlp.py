@@ -156,8 +156,16 @@ class DCTMLPEnsemble(nn.Module):
             if len(observed) % len(self.members):
                 raise PoseError(f"a split batch needs a multiple of {len(self.members)} windows, got {len(observed)}")
             return torch.stack([m(x, horizon) for m, x in zip(self.members, observed.chunk(len(self.members)))])
-        out = torch.stack([m(observed, horizon) for m in self.members])
-        return out if each else out.mean(0)
+        if each:
+            return torch.stack([m(observed, horizon) for m in self.members])
+        # the mean forecast; past one pass (H frames) the mean is fed back, as the NumPy pass does
+        outs, seen, made = [], observed, 0
+        while made < horizon:
+            y = torch.stack([m.one_pass(seen) for m in self.members]).mean(0)
+            outs.append(y)
+            made += y.shape[1]
+            seen = torch.cat([seen, y], dim=1)[:, -self.cfg.observed :]
+        return torch.cat(outs, dim=1)[:, :horizon]
 
 
 def build_dctmlp(cfg: DCTMLPConfig) -> nn.Module:
@@ -171,56 +179,71 @@ class NumpyDCTMLP:
     The DCT, the input FC and the zero-padding are folded into one matrix per case where
     they are linear, which they are up to the first LayerNorm. It computes in float32, the
     precision the model was trained in (within 1e-6 of torch's pass; float64 took 1.5x as long).
+
+    An ensemble's members run side by side: their activations are one (M, L, C) array, so each
+    block's LayerNorm is one set of NumPy calls for all members (the calls, not the arithmetic,
+    are most of a block's time at this size), and only the temporal products are per member.
     """
 
     def __init__(self, model: DCTMLP | DCTMLPEnsemble, dtype=np.float32):
         cfg = model.cfg
         self.cfg = cfg
         self.dtype = dtype
-        #: an ensemble's members, each its own NumPy pass (the forecast their mean); None: this is one network
-        self.ensemble = [NumpyDCTMLP(m, dtype) for m in model.members] if isinstance(model, DCTMLPEnsemble) else None
-        if self.ensemble is not None:
-            return  # the per-network arrays below live in the members
+        nets = list(model.members) if isinstance(model, DCTMLPEnsemble) else [model]
+        M = self.members = len(nets)
         g = lambda t: t.detach().double().numpy()  # noqa: E731
-        self.dct = g(model.dct)
-        self.w_in, self.b_in = g(model.inp.weight).T, g(model.inp.bias)
-        self.blocks = [(g(b.temporal.weight), g(b.temporal.bias)[:, None], g(b.norm.weight), g(b.norm.bias), b.norm.eps) for b in model.blocks]
-        self.w_out, self.b_out = g(model.out.weight).T * g(model.moving), g(model.out.bias) * g(model.moving)
+        dct = g(nets[0].dct)  # one basis for every member (it depends on L only)
         # dct @ [x; last...] - last, only the observed part varies: fold the padding into dct columns.
-        N, H = cfg.observed, cfg.horizon
-        self.dct_obs = self.dct[:, :N].copy()
-        self.dct_obs[:, N - 1] += self.dct[:, N:].sum(axis=1)
-        self.dct_ones = self.dct.sum(axis=1)  # coefficient of the constant "last" subtracted everywhere
-        self.dct_tail = np.ascontiguousarray(self.dct[:, N:].T)
-        c = lambda a: np.asarray(a, dtype=dtype)  # noqa: E731 - folded in float64, then cast once
-        self.dct_obs, self.dct_ones, self.dct_tail = c(self.dct_obs), c(self.dct_ones), c(self.dct_tail)
-        self.w_in, self.b_in, self.w_out, self.b_out = c(self.w_in), c(self.b_in), c(self.w_out), c(self.b_out)
-        self.blocks = [(c(w), c(b), c(gamma), c(beta), dtype(eps)) for w, b, gamma, beta, eps in self.blocks]
+        N = cfg.observed
+        dct_obs = dct[:, :N].copy()
+        dct_obs[:, N - 1] += dct[:, N:].sum(axis=1)
+        c = lambda a: np.ascontiguousarray(a, dtype=dtype)  # noqa: E731 - folded in float64, then cast once
+        self.dct_obs, self.dct_ones, self.dct_tail = c(dct_obs), c(dct.sum(axis=1)), c(dct[:, N:].T)
+        # input FC of every member as one (D, M * C) product; its columns split into (M, C) per frame
+        self.w_in = c(np.concatenate([g(m.inp.weight).T for m in nets], axis=1))
+        self.b_in = c(np.concatenate([g(m.inp.bias) for m in nets]))
+        # Per block: the temporal weights of each member, gamma and beta (M, 1, C) and eps. The temporal
+        # bias is left out: constant along C, it is exactly what the LayerNorm's mean removes. And
+        # (y - mean) / sqrt(sum_sq / C + eps) = sqrt(C) (y - mean) / sqrt(sum_sq + C eps): sqrt(C) goes into gamma.
+        self.blocks = []
+        C = cfg.width
+        for k in range(cfg.blocks):
+            bl = [m.blocks[k] for m in nets]
+            eps = {b.norm.eps for b in bl}
+            if len(eps) != 1:
+                raise ValueError("ensemble members disagree on the LayerNorm eps")
+            self.blocks.append(([c(g(b.temporal.weight)) for b in bl], c(np.stack([g(b.norm.weight)[None] for b in bl]) * np.sqrt(C)),
+                                c(np.stack([g(b.norm.bias)[None] for b in bl])), dtype(C * eps.pop())))
+        # output FC averaged over members: mean_m (z_m @ W_m + b_m) = [z_1 .. z_M] @ [W_1; ..; W_M] / M + mean b
+        self.w_out = c(np.concatenate([g(m.out.weight).T * g(m.moving) for m in nets]) / M)
+        self.b_out = c(np.mean([g(m.out.bias) * g(m.moving) for m in nets], axis=0))
+        L = len(dct)
+        self._y = np.empty((M, L, C), dtype=dtype)  # scratch for the temporal products (one forecast at a time)
 
     def one_pass(self, obs: np.ndarray) -> np.ndarray:
-        """(N, D) -> (H, D)."""
+        """(N, D) -> (H, D): the members' mean."""
         last = obs[-1]
+        M, C = self.members, self.cfg.width
         c = self.dct_obs @ obs - self.dct_ones[:, None] * last[None, :]
-        z = c @ self.w_in + self.b_in
-        inv_c = 1.0 / z.shape[1]
-        red = np.add.reduce  # LayerNorm by bare sums (ndarray.mean's wrapper costs as much as the sum), in place
-        for w, b, gamma, beta, eps in self.blocks:
-            y = w @ z
-            y += b
-            y -= red(y, axis=1, keepdims=True) * inv_c
-            s = red(y * y, axis=1, keepdims=True)
-            s *= inv_c
+        z = np.ascontiguousarray((c @ self.w_in + self.b_in).reshape(len(c), M, C).transpose(1, 0, 2))  # (M, L, C)
+        y = self._y
+        inv_c = 1.0 / C
+        red, mul = np.add.reduce, np.matmul  # LayerNorm by bare sums (ndarray.mean's wrapper costs as much as the sum), in place
+        for ws, gamma, beta, eps in self.blocks:
+            for m in range(M):
+                mul(ws[m], z[m], out=y[m])
+            y -= red(y, axis=2, keepdims=True) * inv_c
+            s = red(y * y, axis=2, keepdims=True)
             s += eps
             y /= np.sqrt(s, out=s)
             y *= gamma
             y += beta
-            z += y  # z is this pass's own array (from the input FC)
-        y = self.dct_tail @ (z @ self.w_out + self.b_out)
+            z += y
+        zc = z.transpose(1, 0, 2).reshape(z.shape[1], M * C)  # (L, M * C)
+        y = self.dct_tail @ (zc @ self.w_out + self.b_out)
         return y + last
 
     def __call__(self, observed: np.ndarray, horizon: int) -> np.ndarray:
-        if self.ensemble is not None:
-            return np.mean([m(observed, horizon) for m in self.ensemble], axis=0)
         seen, outs, made = np.asarray(observed, dtype=self.dtype), [], 0
         while made < horizon:
             y = self.one_pass(seen[-self.cfg.observed :])

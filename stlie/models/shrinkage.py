@@ -77,8 +77,9 @@ class Shrinkage:
         self.factors = np.asarray(self.factors, dtype=float)
 
     def cell(self, windows: np.ndarray) -> np.ndarray:
-        r = np.searchsorted(self.noise_edges, noise_level(windows))
-        a = np.searchsorted(self.amplitude_edges, jitter_amplitude(windows))
+        d1, d2 = _differences(windows)  # noise_level and jitter_amplitude from one pass
+        r = np.searchsorted(self.noise_edges, d2 / (d1 + STILL))
+        a = np.searchsorted(self.amplitude_edges, d2)
         return r * (len(self.amplitude_edges) + 1) + a
 
     def factor(self, windows: np.ndarray, horizon: int) -> np.ndarray:
@@ -89,14 +90,13 @@ class Shrinkage:
     def apply(self, windows: np.ndarray, pred: np.ndarray) -> np.ndarray:
         """Raw windows (B, T, D) and forecasts (B, H, D) -> shrunk forecasts; only so(3) formats (rot_start 0)."""
         s = self.factor(windows, pred.shape[-2])
-        move = s < 1.0
-        if not move.any():
+        keep = s >= 1.0
+        if keep.all():
             return pred
-        # only the frames it moves (a clean window keeps most of its forecast untouched)
-        out = np.array(pred, dtype=float)
-        last = np.broadcast_to(windows[..., -1:, :], pred.shape)[move]
-        out[move] = blend_toward(last[:, None, :], out[move][:, None, :], s[move][:, None])[:, 0]
-        return out
+        # every frame blended in one pass (picking out the moved ones cost more than blending them all), then
+        # the kept frames restored exactly: a blend by 1 could re-express a bone turned past pi
+        out = blend_toward(windows[..., -1:, :], pred, s)
+        return np.where(keep[..., None], pred, out) if keep.any() else out
 
     def to_dict(self) -> dict:
         return {"noise_edges": [float(x) for x in self.noise_edges], "amplitude_edges": [float(x) for x in self.amplitude_edges],
