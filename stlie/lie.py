@@ -288,11 +288,28 @@ def _rotvec_to_quaternion(w: np.ndarray) -> np.ndarray:
     return out
 
 
+def _hamilton_tensor() -> np.ndarray:
+    """T with (a b)_i = sum_jk T[i, j, k] a_j b_k: the Hamilton product (w, x, y, z) as one tensor."""
+    t = np.zeros((4, 4, 4))
+    for i, j, k, sign in ((0, 0, 0, 1), (0, 1, 1, -1), (0, 2, 2, -1), (0, 3, 3, -1),
+                          (1, 0, 1, 1), (1, 1, 0, 1), (1, 2, 3, 1), (1, 3, 2, -1),
+                          (2, 0, 2, 1), (2, 1, 3, -1), (2, 2, 0, 1), (2, 3, 1, 1),
+                          (3, 0, 3, 1), (3, 1, 2, 1), (3, 2, 1, -1), (3, 3, 0, 1)):
+        t[i, j, k] = sign
+    return t
+
+
+_HAMILTON = _hamilton_tensor()
+
+
 def _quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+    """(..., 4) x (..., 4) -> (..., 4), broadcasting: a's left-multiplication matrix, then one product.
+
+    Two einsum calls instead of 28 elementwise ones and a stack: a forecast's shrinkage blends
+    a few hundred bones per call, where NumPy's per-call cost is most of the time.
+    """
+    left = np.einsum("ijk,...j->...ik", _HAMILTON, a)
+    return np.einsum("...ik,...k->...i", left, b)
 
 
 def _quaternion_to_rotvec(q: np.ndarray) -> np.ndarray:
