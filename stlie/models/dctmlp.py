@@ -71,6 +71,17 @@ def dct_matrix(n: int) -> np.ndarray:
     return m
 
 
+def _roll_out(one_pass, observed: torch.Tensor, horizon: int, keep: int) -> torch.Tensor:
+    """[B, N, D] -> [B, horizon, D]: passes of H frames, each fed back as observations (the last ``keep`` frames)."""
+    outs, seen, made = [], observed, 0
+    while made < horizon:
+        y = one_pass(seen)
+        outs.append(y)
+        made += y.shape[1]
+        seen = torch.cat([seen, y], dim=1)[:, -keep:]
+    return torch.cat(outs, dim=1)[:, :horizon]
+
+
 class _Block(nn.Module):
     """x + LayerNorm_C(T x): one temporal mix in the DCT domain."""
 
@@ -123,13 +134,7 @@ class DCTMLP(nn.Module):
             raise PoseError(f"DCT-MLP expects [batch, frames, {self.cfg.input_dim}], got {tuple(observed.shape)}")
         if observed.shape[1] < self.cfg.observed:
             raise PoseError(f"DCT-MLP needs {self.cfg.observed} observed frames, got {observed.shape[1]}")
-        outs, seen, made = [], observed, 0
-        while made < horizon:
-            y = self.one_pass(seen)
-            outs.append(y)
-            made += y.shape[1]
-            seen = torch.cat([seen, y], dim=1)[:, -self.cfg.observed :]
-        return torch.cat(outs, dim=1)[:, :horizon]
+        return _roll_out(self.one_pass, observed, horizon, self.cfg.observed)
 
 
 class DCTMLPEnsemble(nn.Module):
@@ -159,13 +164,7 @@ class DCTMLPEnsemble(nn.Module):
         if each:
             return torch.stack([m(observed, horizon) for m in self.members])
         # the mean forecast; past one pass (H frames) the mean is fed back, as the NumPy pass does
-        outs, seen, made = [], observed, 0
-        while made < horizon:
-            y = torch.stack([m.one_pass(seen) for m in self.members]).mean(0)
-            outs.append(y)
-            made += y.shape[1]
-            seen = torch.cat([seen, y], dim=1)[:, -self.cfg.observed :]
-        return torch.cat(outs, dim=1)[:, :horizon]
+        return _roll_out(lambda seen: torch.stack([m.one_pass(seen) for m in self.members]).mean(0), observed, horizon, self.cfg.observed)
 
 
 def build_dctmlp(cfg: DCTMLPConfig) -> nn.Module:
@@ -208,17 +207,12 @@ class NumpyDCTMLP:
         self.blocks = []
         C = cfg.width
         for k in range(cfg.blocks):
-            bl = [m.blocks[k] for m in nets]
-            eps = {b.norm.eps for b in bl}
-            if len(eps) != 1:
-                raise ValueError("ensemble members disagree on the LayerNorm eps")
+            bl = [m.blocks[k] for m in nets]  # one config: every member's LayerNorm has the same eps
             self.blocks.append(([c(g(b.temporal.weight)) for b in bl], c(np.stack([g(b.norm.weight)[None] for b in bl]) * np.sqrt(C)),
-                                c(np.stack([g(b.norm.bias)[None] for b in bl])), dtype(C * eps.pop())))
+                                c(np.stack([g(b.norm.bias)[None] for b in bl])), dtype(C * bl[0].norm.eps)))
         # output FC averaged over members: mean_m (z_m @ W_m + b_m) = [z_1 .. z_M] @ [W_1; ..; W_M] / M + mean b
         self.w_out = c(np.concatenate([g(m.out.weight).T * g(m.moving) for m in nets]) / M)
         self.b_out = c(np.mean([g(m.out.bias) * g(m.moving) for m in nets], axis=0))
-        L = len(dct)
-        self._y = np.empty((M, L, C), dtype=dtype)  # scratch for the temporal products (one forecast at a time)
 
     def one_pass(self, obs: np.ndarray) -> np.ndarray:
         """(N, D) -> (H, D): the members' mean."""
@@ -226,7 +220,7 @@ class NumpyDCTMLP:
         M, C = self.members, self.cfg.width
         c = self.dct_obs @ obs - self.dct_ones[:, None] * last[None, :]
         z = np.ascontiguousarray((c @ self.w_in + self.b_in).reshape(len(c), M, C).transpose(1, 0, 2))  # (M, L, C)
-        y = self._y
+        y = np.empty_like(z)  # the temporal products, reused by every block (this call's own: no state between calls)
         inv_c = 1.0 / C
         red, mul = np.add.reduce, np.matmul  # LayerNorm by bare sums (ndarray.mean's wrapper costs as much as the sum), in place
         for ws, gamma, beta, eps in self.blocks:

@@ -42,10 +42,13 @@ def _differences(windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.sqrt((d1**2).mean(axis=(-1, -2))), np.sqrt((d2**2).mean(axis=(-1, -2)))
 
 
+def _roughness(d1: np.ndarray, d2: np.ndarray) -> np.ndarray:
+    return d2 / (d1 + STILL)
+
+
 def noise_level(windows: np.ndarray) -> np.ndarray:
     """(..., T, D) raw so(3) frames -> (...,) roughness over the last NOISE_FRAMES: RMS(d2) / RMS(d1), in [0, 2]."""
-    d1, d2 = _differences(windows)
-    return d2 / (d1 + STILL)
+    return _roughness(*_differences(windows))
 
 
 def jitter_amplitude(windows: np.ndarray) -> np.ndarray:
@@ -78,7 +81,7 @@ class Shrinkage:
 
     def cell(self, windows: np.ndarray) -> np.ndarray:
         d1, d2 = _differences(windows)  # noise_level and jitter_amplitude from one pass
-        r = np.searchsorted(self.noise_edges, d2 / (d1 + STILL))
+        r = np.searchsorted(self.noise_edges, _roughness(d1, d2))
         a = np.searchsorted(self.amplitude_edges, d2)
         return r * (len(self.amplitude_edges) + 1) + a
 
