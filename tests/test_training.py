@@ -320,3 +320,57 @@ def test_training_for_steadiness_makes_forecasts_steadier(tmp_path):
         tr.fit()
         got[weight] = tr.history[-1]["val_steadiness_m"]
     assert np.isfinite(got[0.0]) and got[300.0] < 0.7 * got[0.0], got
+
+
+def _scorer(motion: MotionSet):
+    from stlie.training.selection import WristVsHold
+    from stlie.training.sequences import model_norm
+    from stlie.training.trainer import PositionLoss
+
+    norm, _ = model_norm(motion.format, motion.train)
+    arm = PositionLoss(motion.format, norm)
+    seqs = {"a": [norm.normalize(s).astype(np.float32) for s in motion.val], "b": [norm.normalize(s).astype(np.float32) for s in motion.train[:2]]}
+    return WristVsHold(seqs, 9, 25.0, arm.positions, arm.wrists)
+
+
+def test_the_selection_score_is_wrist_error_over_holding_at_the_best_pull_toward_it():
+    """Holding scores 1 and so does a forecast worse than holding everywhere (pulled all the way back); extrapolating
+    the last velocity on smooth motion scores below 1, and twice that velocity, pulled halfway back, scores about the same."""
+    score = _scorer(_synthetic_motion())
+    hold = lambda o, k: o[:, -1:].expand(-1, k, -1).clone()  # noqa: E731
+    ramp = lambda o, k, g: o[:, -1:] + g * (o[:, -1:] - o[:, -2:-1]) * torch.arange(1, k + 1, dtype=torch.float32)[None, :, None]  # noqa: E731
+    assert score(hold)[0] == pytest.approx(1.0, abs=1e-6)
+    assert score(lambda o, k: hold(o, k) + 5.0)[0] == pytest.approx(1.0, abs=1e-6)
+    velocity, per_source = score(lambda o, k: ramp(o, k, 1.0))
+    assert set(per_source) == {"a", "b"} and velocity < 0.9
+    assert score(lambda o, k: ramp(o, k, 2.0))[0] == pytest.approx(velocity, rel=0.01)  # on the grid: within a step
+    short = score.ratios(lambda o, k: ramp(o, k, 1.0))["a"]
+    assert short.shape == (9,) and short[0] < short[-1] <= 1.0  # velocity helps most at 80 ms
+
+
+def test_checkpoints_chosen_by_the_selection_score_and_the_loss_pick_is_kept_beside_it(tmp_path):
+    motion = _synthetic_motion()
+    motion.train_sources, motion.val_sources = ["cmu"] * len(motion.train), ["cmu"] * len(motion.val)
+    cfg = _tiny(tmp_path, model=ModelConfig(kind="dctmlp", window=8, width=16, blocks=2, dropout=0.0), steps=30, val_every=5,
+                lr=3e-3, select_by="wrist_vs_hold")
+    tr = Trainer(cfg, tmp_path, motion=motion, progress=False)
+    tr.fit(max_steps=15)
+    resumed = Trainer(cfg, tmp_path, motion=motion, progress=False)
+    assert resumed.best_score == tr.best_score < 1.0
+    resumed.fit()
+    from stlie.checkpoint import load_checkpoint
+
+    scores = [h["val_score"] for h in resumed.history]
+    losses = [h["val_loss"] for h in resumed.history]
+    assert load_checkpoint(tmp_path / "best.pt")["step"] == resumed.history[int(np.argmin(scores))]["step"]
+    assert load_checkpoint(tmp_path / "best_val_loss.pt")["step"] == resumed.history[int(np.argmin(losses))]["step"]
+    assert resumed.best_score == pytest.approx(min(scores))
+
+
+def test_selection_by_wrist_error_needs_arm_data():
+    from stlie.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="select_by"):
+        TrainConfig(name="x", data=DataConfig(kind="h36m"), select_by="wrist_vs_hold")
+    with pytest.raises(ConfigError, match="select_by must be"):
+        TrainConfig(name="x", select_by="best")

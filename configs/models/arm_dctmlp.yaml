@@ -39,6 +39,9 @@ input_dropout: 0.1
 short_history: 0.2    # forecasts from 0.2 s of history (edge-padded) instead of waiting 2 s for a full window
 weight_decay: 0.0001
 val_every: 250
+# best.pt: the checkpoint whose wrist error against holding (80-1000 ms, per validation source) is
+# lowest, not the lowest validation loss (stlie/training/selection.py)
+select_by: wrist_vs_hold
 checkpoint_every: 250
 val_windows: 512
 threads: 2

@@ -118,6 +118,13 @@ class TrainConfig:
     val_every: int = 250
     checkpoint_every: int = 250
     val_windows: int = 256
+    #: What picks best.pt: ``val_loss`` (the training loss on ``val_windows`` validation windows)
+    #: or ``wrist_vs_hold`` (arm data only: each validation source's wrist RMS error relative to
+    #: holding the last pose at the evaluation's horizons, 80-1000 ms, each (source, horizon)
+    #: taken at its best pull toward holding as the fitted shrinkage would, averaged; lower is
+    #: better, 1 is no better than holding). The loss swings by a few percent between checks
+    #: and does not rank checkpoints as the evaluation does (README, session 16).
+    select_by: str = "val_loss"
     #: Frames rolled out for validation (checkpoint selection); None: the training horizon.
     #: Set it to the evaluation's longest horizon (Human3.6M: 25 = 1000 ms) to select for it;
     #: the validation loss is then a plain mean over those frames of the bone-weighted error.
@@ -161,6 +168,10 @@ class TrainConfig:
             raise ConfigError("an ensemble (model.members > 1) is a DCT-MLP option, without consistency_weight")
         if self.time_scale < 1.0:
             raise ConfigError(f"time_scale is a factor >= 1 (windows are resampled at speeds 1/f..f), not {self.time_scale}")
+        if self.select_by not in ("val_loss", "wrist_vs_hold"):
+            raise ConfigError(f"select_by must be 'val_loss' or 'wrist_vs_hold', not '{self.select_by}'")
+        if self.select_by == "wrist_vs_hold" and self.data.kind != "arm":
+            raise ConfigError("select_by: wrist_vs_hold scores wrist positions and needs the arm data (data.kind: arm); use val_loss")
         if self.loss not in ("bone_weighted", "l2"):
             raise ConfigError(f"loss must be 'bone_weighted' or 'l2', not '{self.loss}'")
         if self.loss_weights not in ("subtree", "paper") or self.loss_error not in ("squared", "norm"):

@@ -28,6 +28,7 @@ from stlie.models.dctmlp import DCTMLPConfig, DCTMLPEnsemble, build_dctmlp
 from stlie.models.predictor import MIN_HISTORY
 from stlie.models.sthrn import STHRN, STHRNConfig
 from stlie.training.config import DataConfig, ModelConfig, TrainConfig
+from stlie.training.selection import WristVsHold
 from stlie.training.sequences import MotionSet, build, layout_and_weights, model_norm
 
 
@@ -204,6 +205,7 @@ class PositionLoss:
         self.std = torch.tensor(norm.std, dtype=torch.float32)
         arms = [j for side in fmt.skeleton.arm_joints.values() for j in side[1:]]  # elbows and wrists
         self.joints = arms
+        self.wrists = [k for k, j in enumerate(arms) if j in {side[-1] for side in fmt.skeleton.arm_joints.values()}]
 
     def positions(self, z: torch.Tensor) -> torch.Tensor:
         raw = z * self.std + self.mean
@@ -245,6 +247,7 @@ class Trainer:
                                            self.motion.train_sources, cfg.data.source_weights)
         self.val_sampler = WindowSampler(norm_seqs(self.motion.val), val_length) if self.motion.val else None
         self.val_batch = self.val_sampler.batch(np.random.default_rng(cfg.seed + 10_000), cfg.val_windows) if self.val_sampler else None
+        self.selector = self._selector() if cfg.select_by == "wrist_vs_hold" else None
         self.horizon_w = self._horizon_weights()
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         # the weights' moving average (torch's AveragedModel): what is validated and exported when on
@@ -252,6 +255,7 @@ class Trainer:
                     if cfg.ema_decay > 0 else None)
         self.step = 0
         self.best_val = math.inf
+        self.best_score = math.inf  #: the selection score of best.pt (select_by: wrist_vs_hold)
         self.history: list[dict] = []
         self.out = Path(cfg.out_dir)
         self.progress = progress and self.dist.rank == 0
@@ -259,6 +263,14 @@ class Trainer:
         if not self._resume() and cfg.init_from:
             self._warm_start(cfg.init_from)
         self.ddp = torch.nn.parallel.DistributedDataParallel(self.model) if self.dist.enabled else self.model
+
+    def _selector(self) -> WristVsHold:
+        if not self.motion.val or self.motion.val_sources is None or self._arm is None:
+            raise ConfigError("select_by: wrist_vs_hold needs arm validation recordings; use select_by: val_loss")
+        by_source: dict[str, list[np.ndarray]] = {}
+        for seq, source in zip(self.motion.val, self.motion.val_sources):
+            by_source.setdefault(source, []).append(self.norm.normalize(seq).astype(np.float32))
+        return WristVsHold(by_source, self.cfg.model.window + 1, self.cfg.data.rate_hz, self._arm.positions, self._arm.wrists)
 
     def _horizon_weights(self) -> torch.Tensor:
         h = self.cfg.horizon
@@ -315,6 +327,7 @@ class Trainer:
             self.ema.load_state_dict(state["ema_state"])
         self.opt.load_state_dict(state["optimizer"])
         self.step, self.best_val, self.history = state["step"], state["best_val"], state["history"]
+        self.best_score = state.get("best_score", math.inf)
         self.init_step = state.get("init_step")
         if self.dist.rank == 0:
             print(f"resuming {self.cfg.name} from step {self.step} ({last})")
@@ -335,15 +348,19 @@ class Trainer:
             "train_config": self.cfg.to_dict(),
             "step": self.step,
             "best_val": self.best_val,
+            "best_score": self.best_score,
+            "select_by": self.cfg.select_by,
             "init_step": self.init_step,
         }
 
-    def _save(self, best: bool) -> None:
+    def _save(self, best: bool, best_loss: bool = False) -> None:
         if self.dist.rank != 0:
             return
         payload = self.model_payload()
         if best:
             save_checkpoint(self.out / "best.pt", payload)
+        if best_loss and self.selector is not None:  # what val_loss would have picked, to compare
+            save_checkpoint(self.out / "best_val_loss.pt", payload)
         last = {**payload, "optimizer": self.opt.state_dict(), "config": self.cfg.to_dict(), "history": self.history}
         if self.ema is not None:  # the raw weights the optimiser steps, and the average's own state, to resume both
             last.update(train_model_state=self.model.state_dict(), ema_state=self.ema.state_dict())
@@ -460,19 +477,28 @@ class Trainer:
             loss = self.train_step()
             rate = (self.step - n0) * cfg.batch_size / max(1e-9, time.perf_counter() - t0)
             bar.update(1)
-            bar.set_postfix(loss=f"{loss:.4f}", windows_per_s=f"{rate:.0f}", best_val=f"{self.best_val:.4f}")
+            best = {"best_val": f"{self.best_val:.4f}"} if self.selector is None else {"best_score": f"{self.best_score:.4f}"}
+            bar.set_postfix(loss=f"{loss:.4f}", windows_per_s=f"{rate:.0f}", **best)
             end = self.step == stop
             if self.step % cfg.val_every == 0 or end:
                 val = self.validate()
-                improved = val < self.best_val or (math.isnan(val) and end)
-                if improved and not math.isnan(val):
+                lower_loss = val < self.best_val or (math.isnan(val) and end)
+                if lower_loss and not math.isnan(val):
                     self.best_val = val
-                self.history.append({"step": self.step, "train_loss": loss, "val_loss": val, "lr": self._lr(),
-                                     "val_steadiness_m": self.val_steadiness()})
-                self._save(best=improved)
+                entry = {"step": self.step, "train_loss": loss, "val_loss": val, "lr": self._lr(), "val_steadiness_m": self.val_steadiness()}
+                improved = lower_loss
+                if self.selector is not None:
+                    self.exported.eval()
+                    score, per_source = self.selector(self.exported)
+                    entry.update(val_score=score, val_score_by_source=per_source)
+                    improved = score < self.best_score
+                    self.best_score = min(score, self.best_score)
+                self.history.append(entry)
+                self._save(best=improved, best_loss=lower_loss)
                 if not self.progress and self.dist.rank == 0:  # a log line instead of the bar
                     steady = self.history[-1]["val_steadiness_m"]
                     print(f"step {self.step}/{cfg.steps} loss {loss:.4f} val {val:.4f} best {self.best_val:.4f} "
+                          + (f"score {entry['val_score']:.4f} best {self.best_score:.4f} " if self.selector is not None else "")
                           + (f"steadiness {steady * 1000:.2f} mm " if math.isfinite(steady) else "")
                           + f"{rate:.0f} windows/s", flush=True)
             elif self.step % cfg.checkpoint_every == 0:
@@ -481,5 +507,5 @@ class Trainer:
         if self.step >= cfg.steps and cfg.fit_shrinkage and self.dist.rank == 0 and self.motion.val and self.motion.format.name == "arm_lie":
             self.fit_shrinkage()
         elapsed = time.perf_counter() - t0
-        return {"steps": self.step, "train_loss": loss, "best_val": self.best_val, "seconds": elapsed,
+        return {"steps": self.step, "train_loss": loss, "best_val": self.best_val, "best_score": self.best_score, "seconds": elapsed,
                 "windows_per_s": (self.step - n0) * cfg.batch_size / max(elapsed, 1e-9)}
