@@ -365,6 +365,11 @@ def test_checkpoints_chosen_by_the_selection_score_and_the_loss_pick_is_kept_bes
     assert load_checkpoint(tmp_path / "best.pt")["step"] == resumed.history[int(np.argmin(scores))]["step"]
     assert load_checkpoint(tmp_path / "best_val_loss.pt")["step"] == resumed.history[int(np.argmin(losses))]["step"]
     assert resumed.best_score == pytest.approx(min(scores))
+    from stlie.commands.evaluate import _provenance
+
+    line, info = _provenance(str(tmp_path / "best.pt"))  # the report gives the chosen step's own score and loss
+    chosen = resumed.history[int(np.argmin(scores))]
+    assert info["val_score"] == pytest.approx(chosen["val_score"]) and f"validation loss {chosen['val_loss']:.4f} there" in line
 
 
 def test_selection_by_wrist_error_needs_arm_data():
@@ -374,3 +379,21 @@ def test_selection_by_wrist_error_needs_arm_data():
         TrainConfig(name="x", data=DataConfig(kind="h36m"), select_by="wrist_vs_hold")
     with pytest.raises(ConfigError, match="select_by must be"):
         TrainConfig(name="x", select_by="best")
+
+
+def test_posture_copies_turn_each_arm_rigidly_about_its_shoulder():
+    from stlie.skeleton import ARM
+    from stlie.training.sequences import posture_copies
+
+    kp = np.repeat(ARM.rest_positions()[1:][None], 30, 0) + 0.05 * np.sin(np.arange(30) / 5.0)[:, None, None] * np.array([0, 1, 1, 0, 1, 1])[None, :, None]
+    (name, turned), = posture_copies([("cmu/x", kp)], 1, 20.0, seed=3)
+    assert name == "cmu/x/posture0"
+    bones = lambda k: np.linalg.norm(k[:, [1, 2, 4, 5]] - k[:, [0, 1, 3, 4]], axis=-1)  # noqa: E731
+    np.testing.assert_allclose(turned[:, [0, 3]], kp[:, [0, 3]])  # shoulders stay
+    np.testing.assert_allclose(bones(turned), bones(kp), atol=1e-12)  # rigid: bone lengths kept
+    for side in (0, 3):  # the same rotation over the whole take, of at most 20 degrees, and not none
+        a, b = kp[:, side + 2] - kp[:, side], turned[:, side + 2] - turned[:, side]
+        cos = np.sum(a * b, -1) / np.linalg.norm(a, axis=-1) / np.linalg.norm(b, axis=-1)
+        assert np.all(cos >= np.cos(np.radians(20.0)) - 1e-9) and np.all(cos < 1 - 1e-6)
+    with pytest.raises(Exception, match="posture_deg"):
+        TrainConfig(name="x", data=DataConfig(posture_deg=120.0))

@@ -182,6 +182,12 @@ def _provenance(checkpoint: str) -> tuple[str, dict]:
     if info["init_step"]:
         steps += f" after a warm start from step {info['init_step']:,} ({info['step'] + info['init_step']:,} in all)"
     val = f"; validation loss {info['best_val']:.4f} over {info['val_horizon']} frames" if info["best_val"] is not None else ""
+    checked = ck.get("validation") or {}
+    if ck.get("select_by") == "wrist_vs_hold" and "val_score" in checked:  # chosen by the score: its own step's numbers
+        info.update(val_score=checked["val_score"], val_score_by_source=checked.get("val_score_by_source"))
+        by = ", ".join(f"{s} {r:.3f}" for s, r in (checked.get("val_score_by_source") or {}).items())
+        val = (f"; chosen by wrist error against holding on validation (score {checked['val_score']:.4f}: {by}), "
+               f"validation loss {checked['val_loss']:.4f} there")
     return f"Checkpoint `{checkpoint}`: run `{info['run']}`, {steps}{val}.", info
 
 

@@ -20,6 +20,11 @@ class DataConfig:
     assembly_rate_hz: float = 30.0  #: the assembly data's rate is not stated upstream (see stlie.data.assembly)
     assembly_val_task: int = 4  #: hold this task out for validation
     mirror: bool = True  #: arm: add left/right mirrored copies of every training sequence
+    #: arm: copies of each recorded training take (CMU, assembly) with each arm turned rigidly about
+    #: its shoulder by a fixed random rotation of up to ``posture_deg`` degrees: the same motion
+    #: from a neighbouring posture. Shares per source stay as ``source_weights`` says; 0: off.
+    posture_copies: int = 0
+    posture_deg: float = 15.0
     #: arm: minutes of project-generated operator motion (stlie.data.generated_motion, seeds 1..n; the
     #: bundled demo is seed 0 and never trained on); one extra minute (seed 1000) for validation
     generated_minutes: float = 0.0
@@ -154,10 +159,13 @@ class TrainConfig:
             ("model.dropout", self.model.dropout, 0.0 <= self.model.dropout < 1.0), ("lr", self.lr, self.lr > 0),
             ("ema_decay", self.ema_decay, 0.0 <= self.ema_decay < 1.0),
             ("consistency_weight", self.consistency_weight, self.consistency_weight >= 0),
+            ("data.posture_copies", self.data.posture_copies, self.data.posture_copies >= 0),
+            ("data.posture_deg", self.data.posture_deg, 0.0 <= self.data.posture_deg <= 90.0),
         ) if not ok]
         if bad:
             raise ConfigError(f"out of range: {', '.join(bad)} (grad_clip, lr > 0; val_every, checkpoint_every >= 1; threads >= 0; "
-                              "input_dropout, short_history in [0, 1]; consistency_weight >= 0; max_horizon >= horizon; model.window >= 2; model.dropout, ema_decay in [0, 1))")
+                              "input_dropout, short_history in [0, 1]; consistency_weight >= 0; max_horizon >= horizon; model.window >= 2; model.dropout, ema_decay in [0, 1); "
+                              "data.posture_copies >= 0, data.posture_deg in [0, 90])")
         if self.member_position_weights is not None and (
                 len(self.member_position_weights) != self.model.members or min(self.member_position_weights) < 0):
             raise ConfigError(f"member_position_weights needs one weight >= 0 per ensemble member (model.members = "

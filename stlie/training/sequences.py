@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stlie import lie
 from stlie.data import assembly, cmu, h36m
 from stlie.data.normalization import NormStats, compute_stats
 from stlie.features import ARM_LIE, H36M_EXPMAP, MotionFormat, keypoints_to_arm_lie
@@ -70,6 +71,28 @@ def mirror_keypoints(kp: np.ndarray) -> np.ndarray:
     return m
 
 
+def turn_arms(kp: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    """Arm keypoints (..., 6, 3) with each arm's elbow and wrist turned about its shoulder by rotations (2, 3, 3), left then right."""
+    out = kp.copy()
+    for side, rot in zip((0, 3), rotations):
+        shoulder = kp[..., side : side + 1, :]
+        out[..., side + 1 : side + 3, :] = shoulder + (kp[..., side + 1 : side + 3, :] - shoulder) @ rot.T
+    return out
+
+
+def posture_copies(items: list[tuple[str, np.ndarray]], copies: int, max_deg: float, seed: int = 0) -> list[tuple[str, np.ndarray]]:
+    """``copies`` turned copies of each (name, keypoints) item: random axis, angle uniform in [0, max_deg], per arm."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for name, kp in items:
+        for c in range(copies):
+            axes = rng.normal(size=(2, 3))
+            axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+            angles = np.radians(rng.uniform(0.0, max_deg, size=(2, 1)))
+            out.append((f"{name}/posture{c}", turn_arms(kp, lie.exp(axes * angles))))
+    return out
+
+
 def _cmu_arm(root: Path, cfg: DataConfig) -> tuple[list, list, dict]:
     train_keys, val_keys = cmu.train_val_split(root)
     out: dict[str, list] = {"train": [], "val": []}
@@ -123,6 +146,9 @@ def build_arm(root: Path, cfg: DataConfig, min_frames: int) -> MotionSet:
         a_train, a_val, a_desc = _assembly_arm(root, cfg)
         train, val = train + a_train, val + a_val
         desc.update(a_desc)
+    if cfg.posture_copies > 0:  # recorded takes only: generated motion has postures enough
+        train = train + posture_copies(train, cfg.posture_copies, cfg.posture_deg)
+        desc["posture_copies"] = f"{cfg.posture_copies} per recorded take, each arm turned up to {cfg.posture_deg:g} deg about its shoulder"
     if cfg.generated_minutes > 0:
         g_train, g_val = _generated_arm(cfg)
         train, val = train + g_train, val + g_val

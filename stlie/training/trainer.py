@@ -350,6 +350,7 @@ class Trainer:
             "best_val": self.best_val,
             "best_score": self.best_score,
             "select_by": self.cfg.select_by,
+            "validation": self.history[-1] if self.history and self.history[-1]["step"] == self.step else None,  # this step's check
             "init_step": self.init_step,
         }
 
