@@ -397,3 +397,19 @@ def test_posture_copies_turn_each_arm_rigidly_about_its_shoulder():
         assert np.all(cos >= np.cos(np.radians(20.0)) - 1e-9) and np.all(cos < 1 - 1e-6)
     with pytest.raises(Exception, match="posture_deg"):
         TrainConfig(name="x", data=DataConfig(posture_deg=120.0))
+
+
+def test_ensemble_members_can_draw_from_their_own_mix_of_sources(tmp_path):
+    motion = _synthetic_motion()
+    motion.train_sources = ["cmu", "cmu", "generated", "generated", "generated"]
+    cfg = _tiny(tmp_path, model=ModelConfig(kind="dctmlp", window=8, width=16, blocks=2, dropout=0.0, members=2), steps=4,
+                member_source_weights=[{"cmu": 1.0}, {"generated": 1.0}])
+    tr = Trainer(cfg, tmp_path, motion=motion, progress=False)
+    first, second = (np.asarray(s.p) for s in tr.member_samplers)
+    assert first[:2].sum() == pytest.approx(1.0) and second[2:].sum() == pytest.approx(1.0)
+    tr.fit()
+    assert np.isfinite(tr.history[-1]["train_loss"])
+    from stlie.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="member_source_weights"):
+        _tiny(tmp_path, model=ModelConfig(kind="dctmlp", members=2), member_source_weights=[{"cmu": 1.0}])

@@ -99,6 +99,10 @@ class TrainConfig:
     #: seeds alone do. None: every member uses position_weight. Validation and checkpoint
     #: selection score the mean forecast with position_weight.
     member_position_weights: list[float] | None = None
+    #: An ensemble's ``data.source_weights`` per member, e.g. [{cmu: 2, assembly: 1, generated: 1},
+    #: {cmu: 1, assembly: 1, generated: 2}]: each member draws its batches from its own mix of
+    #: sources. None: every member uses ``data.source_weights``.
+    member_source_weights: list[dict[str, float]] | None = None
     #: Speed augmentation: each training window is resampled from the recording at a random
     #: speed factor in [1/time_scale, time_scale] (1.0: off).
     time_scale: float = 1.0
@@ -170,6 +174,10 @@ class TrainConfig:
                 len(self.member_position_weights) != self.model.members or min(self.member_position_weights) < 0):
             raise ConfigError(f"member_position_weights needs one weight >= 0 per ensemble member (model.members = "
                               f"{self.model.members}), got {self.member_position_weights}")
+        if self.member_source_weights is not None and (
+                len(self.member_source_weights) != self.model.members or not all(isinstance(w, dict) for w in self.member_source_weights)):
+            raise ConfigError(f"member_source_weights needs one source -> weight mapping per ensemble member (model.members = "
+                              f"{self.model.members}), got {self.member_source_weights}")
         if self.model.members < 1:
             raise ConfigError(f"model.members is the number of networks averaged, at least 1, not {self.model.members}")
         if self.model.members > 1 and (self.model.kind != "dctmlp" or self.consistency_weight > 0):

@@ -243,8 +243,11 @@ class Trainer:
         self._arm = arm  # validation reports the steadiness of every arm model, trained for it or not
         norm_seqs = lambda seqs: [self.norm.normalize(s).astype(np.float32) for s in seqs]  # noqa: E731
         # the steadiness term reads one frame past the window: the newest frame of the shifted window
-        self.train_sampler = WindowSampler(norm_seqs(self.motion.train), length + self._steady, cfg.time_scale,
-                                           self.motion.train_sources, cfg.data.source_weights)
+        train = norm_seqs(self.motion.train)
+        self.train_sampler = WindowSampler(train, length + self._steady, cfg.time_scale, self.motion.train_sources, cfg.data.source_weights)
+        #: an ensemble whose members draw from their own mixes of sources: one sampler per member
+        self.member_samplers = [WindowSampler(train, length + self._steady, cfg.time_scale, self.motion.train_sources, w)
+                                for w in cfg.member_source_weights] if cfg.member_source_weights else None
         self.val_sampler = WindowSampler(norm_seqs(self.motion.val), val_length) if self.motion.val else None
         self.val_batch = self.val_sampler.batch(np.random.default_rng(cfg.seed + 10_000), cfg.val_windows) if self.val_sampler else None
         self.selector = self._selector() if cfg.select_by == "wrist_vs_hold" else None
@@ -428,13 +431,17 @@ class Trainer:
     def train_step(self) -> float:
         at = self.step + (self.init_step or 0)  # a warm start carries on with the source run's batch sequence
         rng = np.random.default_rng([self.cfg.seed, at])
-        full = self.train_sampler.batch(rng, self.cfg.batch_size * self.cfg.model.members)  # an ensemble: a batch per member
-        mine = torch.from_numpy(full[self.dist.rank :: self.dist.world])
+        total = self.cfg.batch_size * self.cfg.model.members  # an ensemble: a batch per member
+        if self.member_samplers is None:
+            mine = torch.from_numpy(self.train_sampler.batch(rng, total)[self.dist.rank :: self.dist.world])
+        else:  # each member's block from its own sampler, each block shared out between the processes
+            blocks = [s.batch(rng, self.cfg.batch_size) for s in self.member_samplers]
+            mine = torch.from_numpy(np.concatenate([b[self.dist.rank :: self.dist.world] for b in blocks]))
         for g in self.opt.param_groups:
             g["lr"] = self._lr()
         self.model.train()
         torch.manual_seed(self.cfg.seed * 1_000_003 + at)  # dropout masks are a function of the step too
-        loss = self._loss(mine, self.ddp, train=True) * (len(mine) * self.dist.world / len(full))
+        loss = self._loss(mine, self.ddp, train=True) * (len(mine) * self.dist.world / total)
         self.opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.grad_clip)
