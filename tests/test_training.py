@@ -407,6 +407,11 @@ def test_ensemble_members_can_draw_from_their_own_mix_of_sources(tmp_path):
     tr = Trainer(cfg, tmp_path, motion=motion, progress=False)
     first, second = (np.asarray(s.p) for s in tr.member_samplers)
     assert first[:2].sum() == pytest.approx(1.0) and second[2:].sum() == pytest.approx(1.0)
+    batch = tr._train_batch(0).numpy()  # member 0's block, then member 1's: each window a slice of its own source's takes
+    train = [tr.norm.normalize(s).astype(np.float32) for s in motion.train]
+    of = lambda w: {i for i, s in enumerate(train) for k in range(len(s) - len(w) + 1) if np.array_equal(s[k : k + len(w)], w)}  # noqa: E731
+    assert all(of(w) <= {0, 1} and of(w) for w in batch[: cfg.batch_size])
+    assert all(of(w) <= {2, 3, 4} and of(w) for w in batch[cfg.batch_size :])
     tr.fit()
     assert np.isfinite(tr.history[-1]["train_loss"])
     from stlie.errors import ConfigError

@@ -248,9 +248,10 @@ class Trainer:
         #: an ensemble whose members draw from their own mixes of sources: one sampler per member
         self.member_samplers = [WindowSampler(train, length + self._steady, cfg.time_scale, self.motion.train_sources, w)
                                 for w in cfg.member_source_weights] if cfg.member_source_weights else None
-        self.val_sampler = WindowSampler(norm_seqs(self.motion.val), val_length) if self.motion.val else None
+        val = norm_seqs(self.motion.val)
+        self.val_sampler = WindowSampler(val, val_length) if val else None
         self.val_batch = self.val_sampler.batch(np.random.default_rng(cfg.seed + 10_000), cfg.val_windows) if self.val_sampler else None
-        self.selector = self._selector() if cfg.select_by == "wrist_vs_hold" else None
+        self.selector = self._selector(val) if cfg.select_by == "wrist_vs_hold" else None
         self.horizon_w = self._horizon_weights()
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         # the weights' moving average (torch's AveragedModel): what is validated and exported when on
@@ -267,12 +268,13 @@ class Trainer:
             self._warm_start(cfg.init_from)
         self.ddp = torch.nn.parallel.DistributedDataParallel(self.model) if self.dist.enabled else self.model
 
-    def _selector(self) -> WristVsHold:
-        if not self.motion.val or self.motion.val_sources is None or self._arm is None:
+    def _selector(self, val: list[np.ndarray]) -> WristVsHold:
+        """The selection score over the normalised validation sequences ``val``, grouped by source."""
+        if not val or self.motion.val_sources is None or self._arm is None:
             raise ConfigError("select_by: wrist_vs_hold needs arm validation recordings; use select_by: val_loss")
         by_source: dict[str, list[np.ndarray]] = {}
-        for seq, source in zip(self.motion.val, self.motion.val_sources):
-            by_source.setdefault(source, []).append(self.norm.normalize(seq).astype(np.float32))
+        for seq, source in zip(val, self.motion.val_sources):
+            by_source.setdefault(source, []).append(seq)
         return WristVsHold(by_source, self.cfg.model.window + 1, self.cfg.data.rate_hz, self._arm.positions, self._arm.wrists)
 
     def _horizon_weights(self) -> torch.Tensor:
@@ -428,15 +430,19 @@ class Trainer:
         same_instants = (1 - a) * pred[:, :-1] + a * pred[:, 1:]
         return (self._arm(moved, same_instants) * w[: pred.shape[1] - 1]).mean()
 
+    def _train_batch(self, at: int) -> torch.Tensor:
+        """This process's share of step ``at``'s batch: a pure function of (seed, step); an ensemble's members in blocks."""
+        rng = np.random.default_rng([self.cfg.seed, at])
+        if self.member_samplers is None:
+            return torch.from_numpy(self.train_sampler.batch(rng, self.cfg.batch_size * self.cfg.model.members)[self.dist.rank :: self.dist.world])
+        # each member's block from its own sampler, each block shared out between the processes
+        blocks = [s.batch(rng, self.cfg.batch_size) for s in self.member_samplers]
+        return torch.from_numpy(np.concatenate([b[self.dist.rank :: self.dist.world] for b in blocks]))
+
     def train_step(self) -> float:
         at = self.step + (self.init_step or 0)  # a warm start carries on with the source run's batch sequence
-        rng = np.random.default_rng([self.cfg.seed, at])
+        mine = self._train_batch(at)
         total = self.cfg.batch_size * self.cfg.model.members  # an ensemble: a batch per member
-        if self.member_samplers is None:
-            mine = torch.from_numpy(self.train_sampler.batch(rng, total)[self.dist.rank :: self.dist.world])
-        else:  # each member's block from its own sampler, each block shared out between the processes
-            blocks = [s.batch(rng, self.cfg.batch_size) for s in self.member_samplers]
-            mine = torch.from_numpy(np.concatenate([b[self.dist.rank :: self.dist.world] for b in blocks]))
         for g in self.opt.param_groups:
             g["lr"] = self._lr()
         self.model.train()
